@@ -1,0 +1,39 @@
+"""Error tree of :mod:`phenorig.analysis` (CONVENTIONS.md 7). Messages name the thing and the fix."""
+
+from __future__ import annotations
+
+
+class AnalysisError(Exception):
+    """Base of every error :mod:`phenorig.analysis` raises."""
+
+
+class CloudFileError(AnalysisError, ValueError):
+    """A point-cloud or mesh file could not be read: unknown format, no XYZ columns, empty, bad units."""
+
+
+class NoCameraStreamError(AnalysisError):
+    """A session store holds no ``cameras/<name>`` stream (or not the one asked for)."""
+
+
+class TooFewViewsError(AnalysisError):
+    """A session has fewer usable views/frames than reconstruction needs."""
+
+
+class CalibrationError(AnalysisError):
+    """Camera calibration attrs are missing/malformed, or a turntable-axis calibration failed."""
+
+
+class RegistrationError(AnalysisError):
+    """View registration failed: too few views passed the fitness / RMSE gates."""
+
+
+class PoseStreamError(AnalysisError):
+    """A moving-platform pose stream (total station, IMU) is missing fields or does not cover the frames."""
+
+
+class SegmentationError(AnalysisError):
+    """A cloud could not be split into plants or organs (empty, too small, no soil, no leaves)."""
+
+
+class TraitError(AnalysisError):
+    """A trait could not be measured on the given points (too few points, degenerate geometry)."""

@@ -1,0 +1,3 @@
+from phenorig.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""phenorig.sim"""
