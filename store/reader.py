@@ -78,11 +78,16 @@ def find_streams(root: Path) -> dict[str, dict[str, Any]]:
     """Every stream group below ``root``: stream path -> its group attributes."""
     found: dict[str, dict[str, Any]] = {}
     for dirpath, dirnames, filenames in os.walk(root):
-        dirnames[:] = sorted(d for d in dirnames if d != "c")
-        if "zarr.json" not in filenames or Path(dirpath) == root:
+        dirnames.sort()
+        if "zarr.json" not in filenames:
+            dirnames[:] = []  # chunk directories and strays: nothing of the hierarchy below
+            continue
+        if Path(dirpath) == root:
             continue
         doc = read_json(Path(dirpath) / "zarr.json", root)
-        if doc.get("node_type") == "group" and schema.STREAM_KEY in (doc.get("attributes") or {}):
+        if doc.get("node_type") == "array":
+            dirnames[:] = []
+        elif schema.STREAM_KEY in (doc.get("attributes") or {}):
             found[Path(dirpath).relative_to(root).as_posix()] = doc["attributes"]
     return found
 

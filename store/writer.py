@@ -23,7 +23,8 @@ import socket
 import threading
 import time
 import uuid
-from collections import Counter
+from collections import Counter, deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from collections.abc import Mapping
 from datetime import UTC, datetime
 from importlib import metadata as importlib_metadata
@@ -39,8 +40,10 @@ from phenorig.store.codecs import (
     COLOR_CODECS,
     JpegCodec,
     depth_compressors,
+    jpeg_compressors,
     lossless_compressors,
     scalar_compressors,
+    string_compressors,
 )
 from phenorig.store.errors import StoreError, StoreExistsError, StoreWriteError, StreamError
 
@@ -125,8 +128,8 @@ class StreamWriter:
             kwargs: dict[str, Any] = {}
             if name in serializers:
                 kwargs["serializer"] = serializers[name]
+            kwargs["compressors"] = compressors[name]
             if dtype != "str":
-                kwargs["compressors"] = compressors[name]
                 kwargs["fill_value"] = 0
             self._arrays[name] = group.create_array(
                 name,
@@ -145,6 +148,8 @@ class StreamWriter:
         self._dirty_attrs = False
         self._last_commit = time.monotonic()
         self._lock = threading.RLock()
+        #: chunk writes being encoded on the session's pool; waited for before any commit
+        self._inflight: deque[Future[None]] = deque()
 
     # -- feeding -------------------------------------------------------------------------------
     @property
@@ -226,6 +231,11 @@ class StreamWriter:
             self._flush_locked()
 
     def _write(self, name: str, *, full_chunks_only: bool) -> None:
+        """Write the tail of ``name`` (whole chunks only, or all of it) on the session's pool.
+
+        Whole chunks are encoded in the background so the feeding thread never waits for a codec;
+        the array is grown here first, in this thread, so writes never race a resize.
+        """
         tail = self._tail[name]
         chunk = self._chunk[name]
         count = (len(tail) // chunk) * chunk if full_chunks_only else len(tail)
@@ -234,27 +244,39 @@ class StreamWriter:
         start = self._tail_start[name]
         end = start + count
         arr = self._arrays[name]
+        if end > self._capacity[name]:
+            grow = max(end, 2 * self._capacity[name])
+            grow = math.ceil(grow / chunk) * chunk
+            self._drain()  # a resize replaces zarr.json: no write of this stream may be in flight
+            self._guard(lambda: arr.resize((grow, *arr.shape[1:])), name, start, end)
+            self._capacity[name] = grow
+        if self._fields[name][0] == "str":
+            data = np.asarray(tail[:count], dtype=object).astype(str)
+        else:
+            data = np.stack(tail[:count])
+        job = self._session._pool.submit(self._guard, lambda: arr.__setitem__(slice(start, end), data), name, start, end)
+        self._inflight.append(job)
+        while len(self._inflight) > self._session.max_inflight:
+            self._inflight.popleft().result()
+        done = (count // chunk) * chunk
+        if done:
+            del tail[:done]
+            self._tail_start[name] = start + done
+
+    def _guard(self, op: Any, name: str, start: int, end: int) -> None:
         try:
-            if end > self._capacity[name]:
-                grow = max(end, 2 * self._capacity[name])
-                grow = math.ceil(grow / chunk) * chunk
-                arr.resize((grow, *arr.shape[1:]))
-                self._capacity[name] = grow
-            dtype = self._fields[name][0]
-            data = np.asarray(tail[:count], dtype=object if dtype == "str" else None)
-            if dtype == "str":
-                data = data.astype(str)
-            arr[start:end] = data
+            op()
         except OSError as exc:
             msg = (
                 f"writing {self.path}/{name} samples {start}..{end - 1} to {self._session.path} failed: {exc}; "
                 f"the store is consistent up to sample {self._committed} (the last flush)"
             )
             raise StoreWriteError(msg) from exc
-        done = (count // chunk) * chunk
-        if done:
-            del tail[:done]
-            self._tail_start[name] = start + done
+
+    def _drain(self) -> None:
+        """Wait for every chunk write in flight; re-raise the first failure."""
+        while self._inflight:
+            self._inflight.popleft().result()
 
     def flush(self) -> None:
         """Write everything pending and commit it (durable once this returns)."""
@@ -267,6 +289,7 @@ class StreamWriter:
             return
         for name in self._fields:
             self._write(name, full_chunks_only=False)
+        self._drain()
         try:
             self._session._store.sync()
             self._group.attrs.update({"committed": self._n, "dropped": dict(self._dropped)})
@@ -339,6 +362,9 @@ class SessionWriter:
             msg = f"cannot create session store {self.path}: {exc.strerror or exc}; check the directory's permissions and free space"
             raise StoreWriteError(msg) from exc
         self.flush_interval_s = float(flush_interval_s)
+        #: chunk writes queued per stream before append() waits (bounds memory: ~4 chunks each)
+        self.max_inflight = 4
+        self._pool = ThreadPoolExecutor(max_workers=max(2, os.cpu_count() or 2), thread_name_prefix="zarr-write")
         self._store = DurableStore(self.path, fsync=fsync)
         self.session_id = session_id or uuid.uuid4().hex
         self.clock = clock_correlation()
@@ -394,7 +420,7 @@ class SessionWriter:
     ) -> StreamWriter:
         """Declare a stream: ``fields`` maps names to (numpy dtype or ``"str"``, per-sample shape)."""
         self._check_open()
-        if not _NAME.match(name):
+        if not _NAME.match(name) or any(seg in (".", "..") for seg in name.split("/")):
             msg = f"stream name {name!r} must be path segments of letters, digits, '_', '.', '-'"
             raise StreamError(msg)
         if name in self._streams:
@@ -413,7 +439,8 @@ class SessionWriter:
         chunk_map = {f: _scalar_chunk(d, s) for f, (d, s) in all_fields.items()}
         chunk_map.update(chunks or {})
         comp = {
-            f: scalar_compressors(1 if d == "str" else np.dtype(d).itemsize) for f, (d, s) in all_fields.items() if d != "str"
+            f: string_compressors() if d == "str" else scalar_compressors(np.dtype(d).itemsize)
+            for f, (d, s) in all_fields.items()
         }
         comp.update(compressors or {})
         description = {
@@ -458,7 +485,7 @@ class SessionWriter:
             chunks["color"] = frames_per_chunk
             if color_codec == "jpeg":
                 serializers["color"] = JpegCodec(quality=jpeg_quality)
-                compressors["color"] = []
+                compressors["color"] = jpeg_compressors()
             else:
                 compressors["color"] = lossless_compressors(1)
         if depth_shape is not None:
@@ -554,6 +581,7 @@ class SessionWriter:
             stop_monotonic_ns=stop["monotonic_ns"],
         )
         self._store.sync()
+        self._pool.shutdown(wait=True)
         self._closed = True
 
     @property
