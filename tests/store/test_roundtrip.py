@@ -6,13 +6,14 @@ import json
 
 import numpy as np
 import pytest
-from conftest import pattern
+from store_testutil import pattern
 
 from phenorig.cli import main
 from phenorig.store import SessionReader, SessionWriter, StreamError, check_store, store_info
 
 
-def test_every_stream_kind_round_trips(tmp_path, small_camera):
+def test_every_stream_kind_round_trips(tmp_path):
+    small_camera = {"color_shape": (24, 32, 3), "depth_shape": (24, 32)}
     path = tmp_path / "s.zarr"
     calib = {"depth_scale": 0.001, "color_intrinsics": {"fx": 600.0}}
     with SessionWriter(path, kind="turntable", metadata={"plant_id": "A1", "operator": "kim"}, config={"x": 1}) as w:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import threading
 
 import numpy as np
-from conftest import pattern
+from store_testutil import pattern
 
 from phenorig.store import SessionReader, SessionWriter, check_store
 

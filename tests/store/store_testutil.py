@@ -1,7 +1,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 
 def pattern(i: int, shape: tuple[int, ...], dtype: str) -> np.ndarray:
@@ -11,6 +10,3 @@ def pattern(i: int, shape: tuple[int, ...], dtype: str) -> np.ndarray:
     return base.reshape(shape).astype(dtype)
 
 
-@pytest.fixture
-def small_camera() -> dict:
-    return {"color_shape": (24, 32, 3), "depth_shape": (24, 32)}
