@@ -7,6 +7,7 @@
      ├── DeviceInitError              opening / configuring failed
      │    ├── UnknownDeviceError      URL scheme or option not known (also ValueError)
      │    ├── NotARecordingError      a camera recording that is missing or not a recording (ValueError)
+     │    ├── CameraNotFoundError     no connected camera has that serial; lists those connected
      │    └── StreamModeError         a stream mode the camera lacks; lists the modes it has (ValueError)
      ├── DeviceIOError                reading / writing failed
      │    ├── DeviceDisconnectedError the port or USB device vanished; reconnect() may help
@@ -82,6 +83,10 @@ class NotARecordingError(DeviceInitError, ValueError):
     """A file given as a camera recording is missing or is not one (names the file)."""
 
 
+class CameraNotFoundError(DeviceInitError):
+    """No connected camera has the serial number asked for (the message lists those connected)."""
+
+
 class StreamModeError(DeviceInitError, ValueError):
     """A requested stream mode (size, rate, format) is not offered; the message lists the modes that are."""
 
@@ -103,5 +108,13 @@ class MotionError(DriverError):
         self.position_deg = position_deg
 
 
-class HomingRequiredError(MotionError):
-    """The axis has no reference position (Zaber ``WR``, GRBL alarm state): call ``home()`` first."""
+class HomingRequiredError(MotionError, DeviceRejectedError):
+    """The axis has no reference position (Zaber ``WR``, GRBL alarm state): call ``home()`` first.
+
+    Also a :class:`DeviceRejectedError` when the device refused a move for that reason.
+    """
+
+    def __init__(self, msg: str, *, code: str | int | None = None, position_deg: float = float("nan"),
+                 meaning: str = "no reference position: home first") -> None:
+        MotionError.__init__(self, msg, code=code, position_deg=position_deg)
+        self.meaning = meaning
