@@ -91,6 +91,9 @@ class CameraCalibration:
     depth_to_color: Extrinsics
     depth_scale: float
     ir: Intrinsics | None = None
+    #: the SDK's own calibration where a pinhole + rigid transform does not capture it (Kinect v2:
+    #: libfreenect2's IR and colour parameters, which ``Registration`` needs), JSON-able
+    vendor_params: dict[str, Any] = field(default_factory=dict, compare=False, hash=False)
 
     def to_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {
@@ -101,6 +104,8 @@ class CameraCalibration:
         }
         if self.ir is not None:
             d["ir_intrinsics"] = self.ir.to_dict()
+        if self.vendor_params:
+            d["vendor_params"] = self.vendor_params
         return d
 
     @classmethod
@@ -112,6 +117,7 @@ class CameraCalibration:
             depth_to_color=Extrinsics.from_dict(d["depth_to_color"]),
             depth_scale=float(d["depth_scale"]),
             ir=Intrinsics.from_dict(ir) if ir else None,
+            vendor_params=dict(d.get("vendor_params", {})),
         )
 
 
@@ -166,11 +172,13 @@ class Camera(Device):
     ``BusABC.recv`` owns the loop, the subclass implements ``_recv_internal``); a subclass only talks
     to its SDK in :meth:`_start`, :meth:`_stop` and :meth:`_wait_internal`.
 
-    Counters in :meth:`stats`: ``framesets``, ``drops`` (frame-number gaps, all streams),
+    Counters in :meth:`stats`: ``framesets``, ``drops`` (frame-number gaps of the primary stream),
     ``drops_<stream>``, ``motion_samples``, ``timeouts``, ``reconnects``, ``restarts``.
     """
 
     kind: ClassVar[str] = "camera"
+    #: the stream whose frame numbers number the framesets
+    primary_stream: ClassVar[str] = "depth"
 
     def __init__(self, url: str) -> None:
         super().__init__(url)
@@ -218,7 +226,7 @@ class Camera(Device):
             EndOfRecordingError: a recording played to its end.
         """
         if not self._started:
-            msg = f"camera {self.url} is not streaming; call start() before wait_frames()"
+            msg = f"camera {self.url} is not streaming; call start() (or reconnect() after a disconnect) first"
             raise DeviceInitError(msg)
         deadline = time.monotonic() + timeout
         while True:
@@ -237,10 +245,15 @@ class Camera(Device):
         return []
 
     def count_drops(self, stream: str, n: int) -> None:
-        """Count ``n`` lost frames of ``stream`` (frame-number gaps)."""
+        """Count ``n`` lost frames of ``stream`` (frame-number gaps) as ``drops_<stream>``.
+
+        ``drops`` counts lost framesets: the gaps of :attr:`primary_stream` (depth), so that it
+        matches what the store's ``count_drop`` of the camera stream means.
+        """
         if n > 0:
-            self.counters["drops"] += n
             self.counters[f"drops_{stream}"] += n
+            if stream == self.primary_stream:
+                self.counters["drops"] += n
 
     def stats(self) -> dict[str, int]:
         out = super().stats()
