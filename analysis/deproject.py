@@ -1,0 +1,257 @@
+"""Depth frame -> coloured point cloud for RealSense D435i and Kinect v2 (ISSUE 7 deliverable 2).
+
+The calibration is read from the camera stream's attributes, a plain dict in the format of
+``CameraCalibration.to_dict()`` (drivers/camera.py; re-read here because analysis may only import
+the store). Deprojection follows librealsense's ``rs2_deproject_pixel_to_point`` per distortion
+model, then the depth->colour extrinsics (seed 003 eq. 2: P_rgb = R P_ir + T) and a projection into
+the colour image (seed 003 eq. 4) to pick each point's colour. Points are returned in the COLOUR
+camera frame (x right, y down, z forward, metres): that is the frame the ChArUco board pose is
+measured in, so turntable calibration and clouds agree.
+
+Invalid pixels: raw 0 (no return) and 65535 (saturated), depth outside ``depth_range_m``, points
+that project outside the colour image (when colour is required) and, optionally, "flying pixels" on
+depth edges (a jump to a 4-neighbour larger than ``edge_jump_rel`` x depth).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+from phenorig.analysis.errors import CalibrationError
+
+MODELS = ("none", "brown_conrady", "modified_brown_conrady", "inverse_brown_conrady", "kannala_brandt4")
+
+
+@dataclass(frozen=True)
+class StreamIntrinsics:
+    """Pinhole + distortion of one stream (same fields as drivers.camera.Intrinsics)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    ppx: float
+    ppy: float
+    model: str = "none"
+    coeffs: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], what: str) -> StreamIntrinsics:
+        try:
+            out = cls(
+                width=int(d["width"]),
+                height=int(d["height"]),
+                fx=float(d["fx"]),
+                fy=float(d["fy"]),
+                ppx=float(d["ppx"]),
+                ppy=float(d["ppy"]),
+                model=str(d.get("model", "none")),
+                coeffs=tuple(float(c) for c in (list(d.get("coeffs") or []) + [0.0] * 5)[:5]),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            msg = f"camera calibration {what} is malformed ({exc!r}); re-record with a driver that stores CameraCalibration.to_dict()"
+            raise CalibrationError(msg) from None
+        if out.model not in MODELS:
+            msg = f"camera calibration {what}: unknown distortion model {out.model!r}; known: {', '.join(MODELS)}"
+            raise CalibrationError(msg)
+        if out.fx <= 0 or out.fy <= 0 or out.width <= 0 or out.height <= 0:
+            msg = f"camera calibration {what}: non-positive focal length or size ({out}); fix the stored calibration"
+            raise CalibrationError(msg)
+        return out
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """A camera's static calibration: colour and depth intrinsics, depth->colour (4x4), depth scale (m/unit)."""
+
+    color: StreamIntrinsics
+    depth: StreamIntrinsics
+    depth_to_color: np.ndarray = field(compare=False)
+    depth_scale: float
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], camera: str = "camera") -> CameraModel:
+        """Read ``CameraCalibration.to_dict()``; raises CalibrationError naming what is missing."""
+        if not isinstance(d, dict) or "depth_intrinsics" not in d or "depth_scale" not in d:
+            msg = (
+                f"camera {camera!r} has no usable calibration in its stream attributes "
+                "(need depth_intrinsics, depth_scale, color_intrinsics, depth_to_color); re-record it"
+            )
+            raise CalibrationError(msg)
+        depth = StreamIntrinsics.from_dict(d["depth_intrinsics"], f"{camera}.depth_intrinsics")
+        color = StreamIntrinsics.from_dict(d.get("color_intrinsics") or d["depth_intrinsics"], f"{camera}.color_intrinsics")
+        ext = d.get("depth_to_color") or {}
+        T = np.eye(4)
+        try:
+            T[:3, :3] = np.asarray(ext.get("rotation", np.eye(3).ravel()), dtype=float).reshape(3, 3)
+            T[:3, 3] = np.asarray(ext.get("translation", (0, 0, 0)), dtype=float).reshape(3)
+        except ValueError:
+            msg = f"camera {camera!r}: depth_to_color extrinsics malformed ({ext!r}); need a 9-vector rotation and a 3-vector translation"
+            raise CalibrationError(msg) from None
+        scale = float(d["depth_scale"])
+        if not scale > 0:
+            msg = f"camera {camera!r}: depth_scale {scale} must be > 0 m per unit"
+            raise CalibrationError(msg)
+        return cls(color=color, depth=depth, depth_to_color=T, depth_scale=scale)
+
+
+# -- distortion models (librealsense rsutil.h) --------------------------------------------------
+
+
+def _brown_forward(x: np.ndarray, y: np.ndarray, c: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Brown-Conrady distortion of normalised coordinates (OpenCV order k1, k2, p1, p2, k3)."""
+    r2 = x * x + y * y
+    f = 1 + c[0] * r2 + c[1] * r2 * r2 + c[4] * r2 * r2 * r2
+    xd = x * f + 2 * c[2] * x * y + c[3] * (r2 + 2 * x * x)
+    yd = y * f + 2 * c[3] * x * y + c[2] * (r2 + 2 * y * y)
+    return xd, yd
+
+
+def _brown_inverse(xd: np.ndarray, yd: np.ndarray, c: tuple[float, ...], iters: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """Undistort by fixed-point iteration (librealsense's brown_conrady deprojection, 10 iterations)."""
+    x, y = xd.copy(), yd.copy()
+    for _ in range(iters):
+        r2 = x * x + y * y
+        icdist = 1.0 / (1 + ((c[4] * r2 + c[1]) * r2 + c[0]) * r2)
+        dx = 2 * c[2] * x * y + c[3] * (r2 + 2 * x * x)
+        dy = 2 * c[3] * x * y + c[2] * (r2 + 2 * y * y)
+        x = (xd - dx) * icdist
+        y = (yd - dy) * icdist
+    return x, y
+
+
+def _kb4_forward(x: np.ndarray, y: np.ndarray, c: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    r = np.sqrt(x * x + y * y)
+    th = np.arctan(r)
+    th2 = th * th
+    rd = th * (1 + th2 * (c[0] + th2 * (c[1] + th2 * (c[2] + th2 * c[3]))))
+    s = np.where(r > 1e-12, rd / np.where(r > 1e-12, r, 1.0), 1.0)
+    return x * s, y * s
+
+
+def _kb4_inverse(xd: np.ndarray, yd: np.ndarray, c: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    rd = np.sqrt(xd * xd + yd * yd)
+    th = rd.copy()
+    for _ in range(10):  # Newton on theta_d(theta) = rd
+        th2 = th * th
+        f = th * (1 + th2 * (c[0] + th2 * (c[1] + th2 * (c[2] + th2 * c[3])))) - rd
+        df = 1 + th2 * (3 * c[0] + th2 * (5 * c[1] + th2 * (7 * c[2] + 9 * th2 * c[3])))
+        th = th - f / df
+    s = np.where(rd > 1e-12, np.tan(th) / np.where(rd > 1e-12, rd, 1.0), 1.0)
+    return xd * s, yd * s
+
+
+def undistort(intr: StreamIntrinsics, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel coordinates -> normalised ray coordinates (x / z, y / z), per librealsense's deprojection."""
+    x = (u - intr.ppx) / intr.fx
+    y = (v - intr.ppy) / intr.fy
+    c = intr.coeffs
+    if intr.model == "none" or not any(c):
+        return x, y
+    if intr.model == "inverse_brown_conrady":
+        # the stored coefficients map undistorted -> distorted for deprojection (librealsense)
+        return _brown_forward(x, y, c)
+    if intr.model == "kannala_brandt4":
+        return _kb4_inverse(x, y, c)
+    return _brown_inverse(x, y, c)
+
+
+def project(intr: StreamIntrinsics, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame points (N, 3) -> pixel coordinates (u, v), with the stream's distortion."""
+    z = np.where(pts[:, 2] > 1e-9, pts[:, 2], np.nan)
+    x, y = pts[:, 0] / z, pts[:, 1] / z
+    c = intr.coeffs
+    if intr.model != "none" and any(c):
+        if intr.model == "kannala_brandt4":
+            x, y = _kb4_forward(x, y, c)
+        elif intr.model == "inverse_brown_conrady":
+            x, y = _brown_inverse(x, y, c)
+        else:
+            x, y = _brown_forward(x, y, c)
+    return x * intr.fx + intr.ppx, y * intr.fy + intr.ppy
+
+
+@lru_cache(maxsize=8)
+def _ray_map(intr: StreamIntrinsics, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    v, u = np.mgrid[0 : intr.height : stride, 0 : intr.width : stride].astype(np.float64)
+    x, y = undistort(intr, u, v)
+    return x, y
+
+
+@dataclass(frozen=True)
+class DeprojectParams:
+    """Depth validity limits. D435i: 0.3-1.5 m suits a 0.6-0.9 m turntable (ideal range 0.3-3 m);
+    Kinect v2 measures from 0.5 m (seed 004 mounts it at 0.94 m)."""
+
+    depth_range_m: tuple[float, float] = (0.2, 1.6)
+    stride: int = 1
+    edge_jump_rel: float | None = 0.03
+    require_color: bool = True
+
+
+@dataclass
+class Deprojected:
+    """Points (N, 3) in the colour camera frame, colours (N, 3) in [0, 1] or None, and counts."""
+
+    points: np.ndarray
+    colors: np.ndarray | None
+    counts: dict[str, int]
+
+
+def deproject(
+    depth: np.ndarray, cam: CameraModel, color: np.ndarray | None = None, params: DeprojectParams = DeprojectParams()
+) -> Deprojected:
+    """Deproject one depth frame (uint16 raw units) to a coloured cloud in the colour camera frame."""
+    s = max(1, int(params.stride))
+    if depth.shape != (cam.depth.height, cam.depth.width):
+        msg = f"depth frame {depth.shape} does not match the calibrated depth size {(cam.depth.height, cam.depth.width)}"
+        raise CalibrationError(msg)
+    raw = np.asarray(depth)[::s, ::s]
+    z = raw.astype(np.float64) * cam.depth_scale
+    valid = (raw > 0) & (raw < 65535)
+    n_pixels = raw.size
+    n_nodepth = int(n_pixels - valid.sum())
+    in_range = valid & (z >= params.depth_range_m[0]) & (z <= params.depth_range_m[1])
+    n_range = int(valid.sum() - in_range.sum())
+    ok = in_range
+    n_edge = 0
+    if params.edge_jump_rel is not None:
+        zp = np.pad(np.where(valid, z, 0.0), 1, mode="edge")
+        jump = np.zeros_like(z)
+        for dy, dx in ((0, 1), (2, 1), (1, 0), (1, 2)):
+            nb = zp[dy : dy + z.shape[0], dx : dx + z.shape[1]]
+            jump = np.maximum(jump, np.where(nb > 0, np.abs(nb - z), 0.0))
+        edge = ok & (jump > params.edge_jump_rel * z)
+        n_edge = int(edge.sum())
+        ok = ok & ~edge
+    rx, ry = _ray_map(cam.depth, s)
+    zz = z[ok]
+    pts = np.stack([rx[ok] * zz, ry[ok] * zz, zz], axis=1)
+    R, t = cam.depth_to_color[:3, :3], cam.depth_to_color[:3, 3]
+    pts = pts @ R.T + t  # seed 003 eq. 2
+    cols = None
+    n_outside = 0
+    if color is not None:
+        u, v = project(cam.color, pts)  # seed 003 eq. 4
+        ui = np.rint(u)
+        vi = np.rint(v)
+        h, w = color.shape[:2]
+        inside = np.isfinite(ui) & np.isfinite(vi) & (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+        cols = np.zeros((len(pts), 3))
+        cols[inside] = color[vi[inside].astype(np.int64), ui[inside].astype(np.int64), :3] / 255.0
+        if params.require_color:
+            n_outside = int((~inside).sum())
+            pts, cols = pts[inside], cols[inside]
+    counts = {
+        "pixels": int(n_pixels),
+        "no_depth": n_nodepth,
+        "out_of_range": n_range,
+        "edge": n_edge,
+        "outside_color": n_outside,
+        "points": int(len(pts)),
+    }
+    return Deprojected(points=pts, colors=cols, counts=counts)

@@ -1,0 +1,539 @@
+"""``reconstruct_session``: a session store -> one fused, filtered, levelled plant cloud (ISSUE 7).
+
+Stages (each timed and counted in the report): read + deproject every view (early voxel
+down-sampling keeps a 36-view 1280x720 session small) -> poses (turntable: axis + angles + colored
+ICP pose graph; platform: total station + IMU, or seed 003's SIFT odometry) -> merge + voxel grid
+(seed 003: 1 mm) -> statistical (seed 004) and radius (seed 003) outlier removal -> RANSAC soil plane
+and Rodrigues levelling (seed 002 eq. 1-6) -> pot / plate removal -> Euclidean background removal
+(seed 001) -> optional colour filter (seed 001 / 002 / 003).
+
+Output frame (the "plant frame", used by analysis.segment and analysis.traits): metres,
+right-handed, z up = the soil plane's normal, the soil plane at z = 0. Turntable sessions: x = y = 0
+on the turntable axis. Platform sessions: x along the direction of travel (total-station frame
+axes when pose streams exist; the first frame's camera otherwise), the ground plane at z = 0.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import open3d as o3d
+
+from phenorig.analysis.deproject import DeprojectParams, deproject
+from phenorig.analysis.errors import CalibrationError, RegistrationError, TooFewViewsError
+from phenorig.analysis.filters import (
+    Plane,
+    apply_mask,
+    exg_otsu_mask,
+    g_minus_r_mask,
+    level_to_plane,
+    radius_outlier_removal,
+    remove_background,
+    remove_pot,
+    statistical_outlier_removal,
+    table1_color_mask,
+)
+from phenorig.analysis.filters._util import select
+from phenorig.analysis.reconstruct import platform as plat
+from phenorig.analysis.reconstruct.axis import CharucoBoard, TurntableAxis, calibrate_axis_charuco, estimate_axis_from_data
+from phenorig.analysis.reconstruct.registration import Edge, RegistrationParams, prepare, register_views
+from phenorig.analysis.reconstruct.turntable import angular_coverage_deg, crop_cylinder, initial_poses, merge
+from phenorig.analysis.store_io import Session, open_session
+
+COLOR_FILTERS = ("auto", "none", "table1", "g_minus_r", "exg_otsu")
+
+
+@dataclass(frozen=True)
+class ReconstructParams:
+    """Every knob of :func:`reconstruct_session`, with the papers' defaults where they give one.
+
+    ``ror_radius_m``: seed 003's 12 neighbours in 2 mm assume its full-density D435i cloud; after the
+    1 mm voxel grid a surface holds ~12 points in a 2 mm ball only where it is perfectly sampled
+    (thin leaves seen from few views are not), so we count 12 in 5 mm.
+    """
+
+    camera: str | None = None
+    calibration_store: str | None = None  # a ChArUco calibration session of the plate
+    charuco: CharucoBoard | None = None  # None: from the calibration session's / this session's config
+    stride: int = 2  # deproject every 2nd pixel: 1.6 mm spacing at 0.75 m, ample after fusing 36 views
+    depth_range_m: tuple[float, float] = (0.2, 1.6)
+    edge_jump_rel: float | None = 0.03
+    view_voxel_m: float = 0.0015
+    registration: RegistrationParams = RegistrationParams()
+    refine: bool = True
+    min_views: int = 3
+    turntable_step_deg: float = 10.0
+    crop_radius_m: float = 0.35
+    crop_z_m: tuple[float, float] = (-0.08, 1.6)
+    output_voxel_m: float = 0.001  # seed 003
+    sor_neighbors: int = 20  # seed 004
+    sor_std_ratio: float = 1.0  # seed 004
+    ror_points: int = 12  # seed 003
+    ror_radius_m: float = 0.005
+    soil_threshold_m: float = 0.004
+    soil_axis_radius_m: float = 0.06
+    soil_tolerance_m: float = 0.006
+    background_tolerance_m: float = 0.01
+    color_filter: str = "auto"  # auto: none on a turntable (pot removal suffices), exg_otsu on rows (seed 003)
+    platform_step_m: float = 0.05
+    platform_icp: bool = False  # optional: ICP on flat rows slides along the track (see docs)
+    platform: dict[str, Any] | None = field(default=None, hash=False)  # overrides config["platform"]
+
+    def __post_init__(self) -> None:
+        if self.color_filter not in COLOR_FILTERS:
+            msg = f"color_filter {self.color_filter!r} is not one of {', '.join(COLOR_FILTERS)}"
+            raise ValueError(msg)
+        if self.min_views < 2:
+            msg = f"min_views must be >= 2, got {self.min_views}"
+            raise ValueError(msg)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class ReconstructionResult:
+    """The plant cloud and what produced it.
+
+    cloud: the plant (soil, pot, plate, background removed), plant frame (module doc).
+    scene: the filtered, levelled scene before soil / pot / background removal (plant frame).
+    soil_plane: the fitted soil / ground plane in the plant frame (z = 0 up to the fit: (0, 0, 1, 0)).
+    view_poses: per used view, its colour-camera -> plant-frame 4x4 pose.
+    report: JSON-able dict: views used / rejected, registration figures, points kept per stage, timings.
+    """
+
+    cloud: o3d.geometry.PointCloud
+    scene: o3d.geometry.PointCloud
+    soil_plane: Plane
+    view_poses: list[np.ndarray]
+    report: dict[str, Any] = field(default_factory=dict)
+
+
+class _Timer:
+    def __init__(self) -> None:
+        self.t0 = time.perf_counter()
+        self.marks: dict[str, float] = {}
+        self._last = self.t0
+
+    def mark(self, name: str) -> None:
+        now = time.perf_counter()
+        self.marks[name] = round(self.marks.get(name, 0.0) + now - self._last, 3)
+        self._last = now
+
+
+def _to_cloud(points: np.ndarray, colors: np.ndarray | None) -> o3d.geometry.PointCloud:
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    if colors is not None:
+        pc.colors = o3d.utility.Vector3dVector(colors)
+    return pc
+
+
+def _transformed(cloud: o3d.geometry.PointCloud, T: np.ndarray) -> o3d.geometry.PointCloud:
+    """Points only, moved by T (for crop masks; colours and normals are not needed)."""
+    return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(cloud.points) @ T[:3, :3].T + T[:3, 3]))
+
+
+def _board_from_config(config: dict[str, Any]) -> CharucoBoard | None:
+    for sect in (config.get("charuco"), (config.get("turntable") or {}).get("charuco"), (config.get("rig") or {}).get("charuco")):
+        if isinstance(sect, dict):
+            return CharucoBoard.from_dict(sect)
+    return None
+
+
+def _charuco_axis(store: str, params: ReconstructParams) -> TurntableAxis:
+    """Axis from a calibration session (every frame's colour image and turntable angle)."""
+    cal = open_session(store, params.camera, turntable_step_deg=params.turntable_step_deg, min_views=3)
+    if cal.angles_deg is None or not cal.has_color:
+        msg = f"calibration session {store} has no turntable angles or no colour frames; record it with the turntable and colour on"
+        raise CalibrationError(msg)
+    board = params.charuco or _board_from_config(cal.config) or CharucoBoard()
+    images = [cal.view(k).color for k in range(len(cal))]
+    c = cal.model.color
+    K = np.array([[c.fx, 0, c.ppx], [0, c.fy, c.ppy], [0, 0, 1.0]])
+    dist = np.asarray(c.coeffs if c.model in ("brown_conrady", "modified_brown_conrady") else (0.0,) * 5, float)
+    return calibrate_axis_charuco(images, list(cal.angles_deg), K, dist, board)  # type: ignore[arg-type]
+
+
+def _read_views(sess: Session, ks: list[int], params: ReconstructParams, timer: _Timer) -> tuple[list[o3d.geometry.PointCloud], list[dict[str, Any]]]:
+    dp = DeprojectParams(depth_range_m=params.depth_range_m, stride=params.stride, edge_jump_rel=params.edge_jump_rel)
+    clouds, infos = [], []
+    for k in ks:
+        v = sess.view(k)
+        timer.mark("read")
+        d = deproject(v.depth, sess.model, v.color, dp)
+        pc = _to_cloud(d.points, d.colors).voxel_down_sample(params.view_voxel_m)
+        timer.mark("deproject")
+        clouds.append(pc)
+        infos.append({"view": k, "frame_index": v.index, "angle_deg": v.angle_deg, "deproject": d.counts, "points": len(pc.points)})
+    return clouds, infos
+
+
+def _edge_summary(n: int, edges: list[Edge]) -> list[dict[str, Any]]:
+    out = []
+    for i in range(n):
+        mine = [e for e in edges if i in (e.source, e.target)]
+        ok = [e for e in mine if e.ok]
+        out.append({
+            "edges": len(mine),
+            "edges_ok": len(ok),
+            "fitness": round(float(np.mean([e.fitness for e in (ok or mine)])), 4) if mine else None,
+            "inlier_rmse_m": round(float(np.mean([e.inlier_rmse for e in (ok or mine)])), 6) if mine else None,
+            "accepted": bool(ok) or not mine,
+            "reason": "" if ok or not mine else "; ".join(sorted({e.reason for e in mine})),
+        })
+    return out
+
+
+def _horizontal_planes(cloud: o3d.geometry.PointCloud, threshold: float, max_planes: int = 6) -> list[tuple[Plane, np.ndarray]]:
+    """Up to ``max_planes`` RANSAC planes within 25 deg of +z, each with its inlier points."""
+    pts = np.asarray(cloud.points)
+    out = []
+    remaining = np.arange(len(pts))
+    o3d.utility.random.seed(0)
+    for _ in range(max_planes):
+        if len(remaining) < 100:
+            break
+        sub = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[remaining]))
+        model, inl = sub.segment_plane(threshold, 3, 500)
+        inl = np.asarray(inl, dtype=np.int64)
+        if len(inl) < 30:
+            break
+        plane = Plane(*(float(v) for v in model))
+        plane = plane if plane.c >= 0 else plane.flipped()
+        if plane.c >= np.cos(np.radians(25.0)):
+            out.append((plane, pts[remaining[inl]]))
+        remaining = np.delete(remaining, inl)
+    return out
+
+
+def _refit(plane: Plane, pts: np.ndarray, threshold: float) -> Plane:
+    """Least-squares plane through the full-resolution inliers (RANSAC's plane is only as good as
+    its best 3-point sample)."""
+    inl = pts[np.abs(plane.signed_distance(pts)) < threshold]
+    if len(inl) < 3:
+        return plane
+    c = inl.mean(axis=0)
+    n = np.linalg.svd(inl - c, full_matrices=False)[2][2]
+    n = n if n @ plane.normal > 0 else -n
+    return Plane(float(n[0]), float(n[1]), float(n[2]), float(-n @ c))
+
+
+def _soil_plane(scene: o3d.geometry.PointCloud, params: ReconstructParams, turntable: bool, log: list[dict[str, Any]]) -> Plane:
+    """The soil (turntable) or ground (platform) plane of a z-up scene.
+
+    Platform: the largest horizontal plane (seed 002 / 003 / 004 RANSAC). Turntable: a pot's soil
+    is a small disc above the larger plate and table, so "largest" is wrong (seed 002 §4 warns the
+    same); the soil is the highest horizontal plane whose inliers form a filled disc (not the pot's
+    rim ring, not a leaf) centred within ``soil_axis_radius_m`` of the axis.
+    """
+    pts = np.asarray(scene.points)
+    if len(pts) < 200:
+        msg = f"only {len(pts)} points left before the soil-plane fit; check the depth range and crop parameters"
+        raise RegistrationError(msg)
+    coarse = scene.voxel_down_sample(max(0.005, params.soil_threshold_m))
+    cands = _horizontal_planes(coarse, params.soil_threshold_m)
+    if not turntable:
+        if not cands:
+            msg = "no horizontal ground plane found; the ground must be in view (check the depth range / mount tilt)"
+            raise RegistrationError(msg)
+        return _refit(max(cands, key=lambda c: len(c[1]))[0], pts, params.soil_threshold_m)
+    good = []
+    for plane, inl in cands:
+        centre = inl[:, :2].mean(axis=0)
+        r = np.linalg.norm(inl[:, :2] - centre, axis=1)
+        filled = float(np.mean(r < 0.5 * np.quantile(r, 0.9))) if len(r) else 0.0
+        ok = bool(np.linalg.norm(centre) <= params.soil_axis_radius_m and filled >= 0.1 and len(inl) >= 50)
+        log.append({"z_m": round(float(np.median(inl[:, 2])), 4), "inliers": len(inl), "centre_r_m": round(float(np.linalg.norm(centre)), 4),
+                    "filled": round(filled, 3), "candidate": ok})
+        if ok:
+            good.append((plane, inl))
+    if not good:
+        msg = (
+            f"no soil plane found: none of {len(cands)} horizontal planes is a disc about the turntable axis; "
+            "the soil must be in view (camera tilt / crop_z_m) and the axis calibration right"
+        )
+        raise RegistrationError(msg)
+    top = max(good, key=lambda c: float(np.median(c[1][:, 2])))
+    return _refit(top[0], pts, params.soil_threshold_m)
+
+
+def _finish(
+    merged: o3d.geometry.PointCloud, params: ReconstructParams, counts: dict[str, int], timer: _Timer,
+    report: dict[str, Any], origin: np.ndarray | None, turntable: bool,
+) -> tuple[o3d.geometry.PointCloud, o3d.geometry.PointCloud, Plane, np.ndarray]:
+    # level first: soil / pot / plate removal is a cheap height cut afterwards, so the
+    # neighbourhood filters only run on the plant's points (a fifth of the scene on a turntable)
+    log: list[dict[str, Any]] = []
+    report["soil_candidates"] = log
+    plane = _soil_plane(merged, params, turntable, log)
+    scene, world2plant = level_to_plane(merged, plane, origin=origin)
+    timer.mark("level")
+    plant = remove_pot(scene, soil_tolerance=params.soil_tolerance_m) if turntable else select(
+        scene, np.asarray(scene.points)[:, 2] > params.soil_tolerance_m
+    )
+    counts["soil_pot_removed"] = len(plant.points)
+    plant = statistical_outlier_removal(plant, params.sor_neighbors, params.sor_std_ratio)
+    counts["statistical_outlier"] = len(plant.points)
+    plant = radius_outlier_removal(plant, params.ror_points, params.ror_radius_m)
+    counts["radius_outlier"] = len(plant.points)
+    timer.mark("outliers")
+    if turntable:
+        plant = remove_background(plant, params.background_tolerance_m, anchor=np.zeros(3))
+        counts["background_removed"] = len(plant.points)
+    cf = params.color_filter if params.color_filter != "auto" else ("none" if turntable else "exg_otsu")
+    if cf != "none" and plant.has_colors() and len(plant.points):
+        # on rows the soil is rough: the height cut leaves clods, the colour filter removes them
+        mask = {"table1": table1_color_mask, "g_minus_r": g_minus_r_mask, "exg_otsu": exg_otsu_mask}[cf](plant)
+        plant = apply_mask(plant, mask)
+        counts["color_filter"] = len(plant.points)
+    report["color_filter"] = cf
+    timer.mark("plant")
+    soil = plane.transformed(world2plant)
+    return plant, scene, soil, world2plant
+
+
+def _turntable(sess: Session, params: ReconstructParams, report: dict[str, Any], timer: _Timer) -> ReconstructionResult:
+    angles = np.asarray(sess.angles_deg, float)
+    clouds, infos = _read_views(sess, list(range(len(sess))), params, timer)
+    rp = params.registration
+    if params.calibration_store:
+        axis = _charuco_axis(params.calibration_store, params)
+    elif params.charuco is not None or _board_from_config(sess.config) is not None:
+        # the plate's board is in view in the session itself: try it, else fall back to the data
+        try:
+            axis = _charuco_axis(str(sess.path), params)
+        except CalibrationError as exc:
+            report["axis_charuco_failed"] = str(exc)
+            axis = estimate_axis_from_data(clouds, list(angles), voxel=0.006)
+    else:
+        axis = estimate_axis_from_data(clouds, list(angles), voxel=0.006)
+    report["axis"] = axis.to_dict()
+    timer.mark("axis")
+    poses0 = initial_poses(axis, angles)
+    cropped = []
+    for c, T, info in zip(clouds, poses0, infos, strict=True):
+        m = crop_cylinder(_transformed(c, T), params.crop_radius_m, params.crop_z_m)
+        cropped.append(select(c, m))
+        info["cropped"] = int(m.sum())
+    clouds.clear()
+    timer.mark("crop")
+    if params.refine:
+        # register on what turns and has shape: the plant above the soil. The plate, pot and soil
+        # are (nearly) rotation-symmetric and whatever does not turn (turntable body, table)
+        # biases ICP towards "no rotation"; the soil height comes from a first merge.
+        rough = merge(cropped, poses0, 2 * rp.voxel_size)
+        soil0 = _soil_plane(rough, params, True, [])
+        prepared = []
+        for c, T in zip(cropped, poses0, strict=True):
+            h = soil0.signed_distance(np.asarray(_transformed(c, T).points))
+            prepared.append(prepare(select(c, h > params.soil_tolerance_m), rp.voxel_size))
+        report["registration_points"] = [len(p.points) for p in prepared]
+        timer.mark("prepare")
+        closed = angular_coverage_deg(angles) >= 300.0
+        poses, edges = register_views(prepared, poses0, rp, closed=closed)
+        timer.mark("register")
+        summary = _edge_summary(len(cropped), edges)
+        report["edges"] = [e.to_dict() for e in edges]
+    else:
+        poses, summary = poses0, [{"accepted": True} for _ in cropped]
+    for info, s in zip(infos, summary, strict=True):
+        info.update(s)
+    used = [i for i, s in enumerate(summary) if s["accepted"]]
+    report["views"] = infos
+    report["views_used"] = used
+    report["views_rejected"] = [i for i in range(len(cropped)) if i not in used]
+    if len(used) < params.min_views:
+        msg = (
+            f"{sess.path}: only {len(used)} of {len(cropped)} views passed registration (need >= {params.min_views}); "
+            "see the report's per-view fitness / RMSE: check the axis calibration, or lower registration.min_fitness"
+        )
+        raise RegistrationError(msg)
+    counts: dict[str, int] = {"views_points": int(sum(len(cropped[i].points) for i in used))}
+    merged = merge([cropped[i] for i in used], [poses[i] for i in used], params.output_voxel_m)
+    counts["merged_voxel"] = len(merged.points)
+    timer.mark("merge")
+    plant, scene, soil, world2plant = _finish(merged, params, counts, timer, report, np.zeros(3), turntable=True)
+    report["points"] = counts
+    return ReconstructionResult(plant, scene, soil, [world2plant @ poses[i] for i in used], report)
+
+
+def _platform_poses(sess: Session, params: ReconstructParams, report: dict[str, Any]) -> tuple[list[int], list[np.ndarray], bool]:
+    """(selected views, cam2world poses, world is z-up) for a moving-platform session."""
+    streams = sess.stream_names()
+    r = sess.reader
+    t = sess.frame_t_ns[sess.selected]
+    if "totalstation" in streams:
+        ts = r.stream("totalstation")
+        pconf = params.platform or sess.config.get("platform") or {}
+        xyz = plat.track_positions({f: ts[f][:] for f in ts.fields if f.endswith("_m")}, str(pconf.get("site_axes", "ENU")))
+        imu_names = [s for s in streams if s.startswith("imu/")]
+        imu_t = imu_rot = None
+        if imu_names:
+            imu = r.stream(imu_names[0])
+            imu_t = imu.t_host_ns
+            imu_rot = plat.imu_rotations({f: imu[f][:] for f in imu.fields if f in plat.IMU_FIELDS})
+        config = {"platform": params.platform} if params.platform else sess.config
+        geom = plat.PlatformGeometry.from_config(config)
+        # the mount is the depth camera's (the sensor's reference frame); our views are colour-frame
+        geom = plat.PlatformGeometry(geom.prism_lever_m, geom.cam2platform @ np.linalg.inv(sess.model.depth_to_color))
+        poses = plat.poses_from_streams(t, ts.t_host_ns, xyz, imu_t, imu_rot, geom)
+        # a local origin under the first frame: site coordinates (km-scale eastings) would cost
+        # precision in the 1 mm voxel grid
+        origin = poses[0, :3, 3].copy()
+        origin[2] = 0.0
+        poses[:, :3, 3] -= origin
+        report["site_origin_m"] = origin.tolist()
+        pos = poses[:, :3, 3]
+        travelled = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pos, axis=0), axis=1))])
+        ks = list(np.unique(np.searchsorted(travelled, np.arange(0, travelled[-1] + 1e-9, params.platform_step_m))))
+        ks = [k for k in ks if k < len(t)]
+        report["poses"] = {"source": "totalstation+imu" if imu_names else "totalstation", "imu": imu_names[:1]}
+        return ks, [poses[k] for k in ks], True
+    # seed 003: SIFT displacement between adjacent colour frames
+    if not sess.has_color:
+        msg = f"{sess.path}: moving-platform session without pose streams and without colour: no way to get poses"
+        raise TooFewViewsError(msg)
+    vo = plat.VisualOdometryParams(step_m=params.platform_step_m)
+    ks, poses = [0], [np.eye(4)]
+    ref = sess.view(0)
+    matches = []
+    for k in range(1, len(sess), vo.probe_every):
+        cur = sess.view(k)
+        res = plat.sift_displacement(ref.color, ref.depth, cur.color, cur.depth, sess.model, vo)  # type: ignore[arg-type]
+        if res is None:
+            continue
+        disp, n = res
+        if np.linalg.norm(disp) >= vo.step_m or k == len(sess) - 1:
+            T = np.eye(4)
+            T[:3, 3] = -disp  # the camera moved opposite to the scene's apparent displacement (matrix S)
+            poses.append(poses[-1] @ T)  # cam_k -> cam_ref -> ... -> first camera
+            ks.append(k)
+            matches.append(n)
+            ref = cur
+    report["poses"] = {"source": "sift", "matches": matches}
+    return ks, poses, False
+
+
+def _platform(sess: Session, params: ReconstructParams, report: dict[str, Any], timer: _Timer) -> ReconstructionResult:
+    ks, poses, z_up = _platform_poses(sess, params, report)
+    timer.mark("poses")
+    if len(ks) < params.min_views:
+        msg = f"{sess.path}: only {len(ks)} frames selected along the track (need >= {params.min_views}); drive further or lower platform_step_m"
+        raise TooFewViewsError(msg)
+    clouds, infos = _read_views(sess, ks, params, timer)
+    rp = params.registration
+    if params.platform_icp:
+        prepared = [prepare(c, rp.voxel_size) for c in clouds]
+        poses, edges = register_views(prepared, poses, rp, closed=False)
+        summary = _edge_summary(len(clouds), edges)
+        report["edges"] = [e.to_dict() for e in edges]
+        timer.mark("register")
+    else:
+        summary = [{"accepted": True} for _ in clouds]
+    for info, s in zip(infos, summary, strict=True):
+        info.update(s)
+    used = [i for i, s in enumerate(summary) if s["accepted"]]
+    report["views"] = infos
+    report["views_used"] = used
+    report["views_rejected"] = [i for i in range(len(clouds)) if i not in used]
+    if len(used) < params.min_views:
+        msg = f"{sess.path}: only {len(used)} frames passed registration (need >= {params.min_views}); see the report"
+        raise RegistrationError(msg)
+    counts: dict[str, int] = {"views_points": int(sum(len(clouds[i].points) for i in used))}
+    merged = merge([clouds[i] for i in used], [poses[i] for i in used], params.output_voxel_m)
+    if not z_up:
+        # first camera frame: level with up = against the mean viewing direction
+        fwd = np.mean([p[:3, 2] for p in poses], axis=0)
+        from phenorig.analysis.filters import rodrigues_rotation
+
+        T = np.eye(4)
+        T[:3, :3] = rodrigues_rotation(-fwd)
+        merged.transform(T)
+        poses = [T @ p for p in poses]
+    counts["merged_voxel"] = len(merged.points)
+    timer.mark("merge")
+    plant, scene, soil, world2plant = _finish(merged, params, counts, timer, report, None, turntable=False)
+    report["points"] = counts
+    return ReconstructionResult(plant, scene, soil, [world2plant @ poses[i] for i in used], report)
+
+
+def reconstruct_session(store_path: str | Path, params: ReconstructParams = ReconstructParams()) -> ReconstructionResult:
+    """Reconstruct one session store (see the module doc for stages and the output frame).
+
+    Raises:
+        NoCameraStreamError: the store has no camera stream with depth.
+        TooFewViewsError: fewer than ``params.min_views`` views / frames.
+        CalibrationError: camera calibration attrs unusable, or the turntable axis calibration /
+            estimate failed.
+        RegistrationError: too few views passed registration, or no soil plane.
+        phenorig.store.StoreError: the store is missing or damaged.
+    """
+    timer = _Timer()
+    sess = open_session(store_path, params.camera, turntable_step_deg=params.turntable_step_deg, min_views=1)
+    report: dict[str, Any] = {
+        "store": str(store_path),
+        "session_id": sess.session_id,
+        "kind": sess.kind,
+        "camera": sess.camera,
+        "camera_info": sess.info.get("camera_info", {}),
+        "frames": sess.info.get("frames"),
+        "params": params.to_dict(),
+    }
+    turntable = sess.angles_deg is not None
+    report["rig"] = "turntable" if turntable else "platform"
+    if turntable and len(sess) < params.min_views:
+        msg = (
+            f"{store_path}: turntable session has {len(sess)} views, need >= {params.min_views} "
+            "for fusion; record more stops (e.g. 36 x 10 deg)"
+        )
+        raise TooFewViewsError(msg)
+    timer.mark("open")
+    result = _turntable(sess, params, report, timer) if turntable else _platform(sess, params, report, timer)
+    result.report["soil_plane"] = result.soil_plane.to_dict()
+    result.report["plant_points"] = len(result.cloud.points)
+    result.report["timings_s"] = timer.marks
+    result.report["total_s"] = round(time.perf_counter() - timer.t0, 3)
+    return result
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
+
+
+#: artifact names written by :func:`save_result` (a contract with ``phenorig analyze`` and users)
+CLOUD_FILE = "plant_cloud.ply"
+SCENE_FILE = "scene_cloud.ply"
+REPORT_FILE = "reconstruction.json"
+
+
+def save_result(result: ReconstructionResult, out_dir: str | Path, scene: bool = False) -> dict[str, Path]:
+    """Write the plant cloud (binary PLY, plant frame), optionally the levelled scene, and the JSON
+    report into ``out_dir`` (created). Returns the written paths by role."""
+    import json
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"cloud": out / CLOUD_FILE, "report": out / REPORT_FILE}
+    o3d.io.write_point_cloud(str(paths["cloud"]), result.cloud, write_ascii=False)
+    if scene:
+        paths["scene"] = out / SCENE_FILE
+        o3d.io.write_point_cloud(str(paths["scene"]), result.scene, write_ascii=False)
+    report = dict(result.report)
+    report["frame"] = "plant: metres, z up = soil normal, soil plane z = 0; turntable: x = y = 0 on the axis"
+    report["view_poses_cam2plant"] = [np.round(p, 6) for p in result.view_poses]
+    paths["report"].write_text(json.dumps(_jsonable(report), indent=1), encoding="utf-8")
+    return paths

@@ -1,0 +1,210 @@
+"""Moving-platform rows (ISSUE 7 deliverable 4): per-frame camera poses.
+
+With pose streams (seed 004 §2.1: a robotic total station tracking a prism + a VN-100 IMU): the prism
+position (``totalstation`` x_m, y_m, z_m) is interpolated linearly and the attitude (``imu/<name>``
+``ypr_deg``, yaw-pitch-roll, R = Rz(yaw) Ry(pitch) Rx(roll), body -> world; or ``quat_wxyz``) by
+slerp, both at each frame's host time. With the lever arm (prism -> camera, platform frame) and the
+boresight (camera -> platform rotation) from the config:
+
+    cam2world = [ R_wb R_bc | p_prism + R_wb (c_b - prism_b) ]
+
+Without pose streams: seed 003 §2.2: SIFT matches between adjacent colour frames, their 3-D
+displacement (from depth) as the travelled distance, a frame kept every ``step_m`` of travel, the
+median displacement as the coarse (translation) transform S, then colored ICP.
+
+Platform frame (config): x forward, y left, z up, origin at the reference point on the ground.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from phenorig.analysis.deproject import CameraModel, undistort
+from phenorig.analysis.errors import PoseStreamError
+
+
+@dataclass(frozen=True)
+class PlatformGeometry:
+    """Prism position and camera pose on the platform (platform frame, m). In the config the camera
+    pose is the *depth* camera's (x right, y down, z forward); the pipeline turns it into the colour
+    camera's with the stored depth->colour extrinsics."""
+
+    prism_lever_m: tuple[float, float, float]
+    cam2platform: np.ndarray
+
+    @classmethod
+    def from_config(cls, config: dict[str, Any]) -> PlatformGeometry:  # noqa: C901
+        """Read ``config["platform"]``: ``prism_lever_m`` and either ``cam2platform`` (4x4, row-major
+        16-list ok) or ``camera_lever_m`` + ``boresight_rpy_deg`` (camera -> platform, Rz Ry Rx).
+        Raises PoseStreamError naming the missing key."""
+        plat = config.get("platform") or (config.get("rig") or {}).get("platform") or {}
+        if "prism_lever_m" not in plat:
+            msg = "config has no platform.prism_lever_m (prism position on the platform); add it to the rig config"
+            raise PoseStreamError(msg)
+        if "cam2platform" in plat:
+            T = np.asarray(plat["cam2platform"], dtype=float).reshape(4, 4)
+        elif "camera_lever_m" in plat and "boresight_rpy_deg" in plat:
+            r, p, y = plat["boresight_rpy_deg"]
+            T = np.eye(4)
+            T[:3, :3] = Rotation.from_euler("ZYX", [y, p, r], degrees=True).as_matrix()
+            T[:3, 3] = plat["camera_lever_m"]
+        else:
+            msg = "config platform section needs cam2platform or camera_lever_m + boresight_rpy_deg (lever arm and boresight)"
+            raise PoseStreamError(msg)
+        return cls(prism_lever_m=tuple(float(v) for v in plat["prism_lever_m"]), cam2platform=T)  # type: ignore[arg-type]
+
+
+def interpolate_positions(t_src: np.ndarray, xyz: np.ndarray, t_query: np.ndarray, max_gap_s: float = 0.5) -> np.ndarray:
+    """Linear interpolation of (N, 3) positions; raises PoseStreamError when a query falls outside the
+    track or in a gap longer than ``max_gap_s``."""
+    if len(t_src) < 2:
+        msg = f"total station track has {len(t_src)} samples; need >= 2 covering the frames"
+        raise PoseStreamError(msg)
+    t_src = t_src.astype(np.float64)
+    q = np.asarray(t_query, dtype=np.float64)
+    if q.min() < t_src[0] - max_gap_s * 1e9 or q.max() > t_src[-1] + max_gap_s * 1e9:
+        msg = "total station track does not cover the camera frames in time; check the clocks or record the whole pass"
+        raise PoseStreamError(msg)
+    k = np.clip(np.searchsorted(t_src, q), 1, len(t_src) - 1)
+    gap = (t_src[k] - t_src[k - 1]) / 1e9
+    if np.any(gap > max_gap_s):
+        msg = f"total station track has a {gap.max():.2f} s gap under camera frames (> {max_gap_s} s); those frames have no pose"
+        raise PoseStreamError(msg)
+    return np.stack([np.interp(q, t_src, xyz[:, j]) for j in range(3)], axis=1)
+
+
+def interpolate_attitude(t_src: np.ndarray, rot: Rotation, t_query: np.ndarray) -> Rotation:
+    """Slerp of body->world attitudes at the query times (clamped to the stream's span)."""
+    if len(t_src) < 2:
+        msg = f"IMU stream has {len(t_src)} samples; need >= 2 covering the frames"
+        raise PoseStreamError(msg)
+    t = t_src.astype(np.float64)
+    q = np.clip(np.asarray(t_query, dtype=np.float64), t[0], t[-1])
+    return Slerp(t, rot)(q)
+
+
+IMU_FIELDS = ("quat_wxyz", "ypr_deg", "yaw_deg", "pitch_deg", "roll_deg")
+TS_FIELDS = (("x_m", "y_m", "z_m"), ("easting_m", "northing_m", "elevation_m"))
+
+
+def imu_rotations(fields: dict[str, np.ndarray]) -> Rotation:
+    """Body -> world attitudes from an IMU stream's ``quat_wxyz``, ``ypr_deg`` (3-vector) or
+    ``yaw_deg`` / ``pitch_deg`` / ``roll_deg`` fields (R = Rz(yaw) Ry(pitch) Rx(roll))."""
+    if "quat_wxyz" in fields:
+        q = np.asarray(fields["quat_wxyz"], float)
+        return Rotation.from_quat(q[:, [1, 2, 3, 0]])
+    if "ypr_deg" in fields:
+        return Rotation.from_euler("ZYX", np.asarray(fields["ypr_deg"], float), degrees=True)
+    if all(f in fields for f in ("yaw_deg", "pitch_deg", "roll_deg")):
+        ypr = np.stack([fields["yaw_deg"], fields["pitch_deg"], fields["roll_deg"]], axis=1).astype(float)
+        return Rotation.from_euler("ZYX", ypr, degrees=True)
+    msg = f"IMU stream has no attitude (need quat_wxyz, ypr_deg or yaw/pitch/roll_deg; fields: {', '.join(fields)})"
+    raise PoseStreamError(msg)
+
+
+def track_positions(fields: dict[str, np.ndarray], site_axes: str = "ENU") -> np.ndarray:
+    """(N, 3) prism positions from ``x_m, y_m, z_m`` or ``easting_m, northing_m, elevation_m``.
+
+    ``site_axes`` maps the site axes to a right-handed world: "ENU" (x = easting, y = northing,
+    z = up; a right-handed grid) or "NEU" (x = northing, y = easting, z = up: for a site grid whose
+    northing / easting axes are mirrored, as surveying grids with clockwise bearings are). The IMU's
+    yaw must be measured from the same world x (config ``platform.site_axes``)."""
+    if all(n in fields for n in TS_FIELDS[0]):
+        return np.stack([fields[n] for n in TS_FIELDS[0]], axis=1).astype(float)
+    if all(n in fields for n in TS_FIELDS[1]):
+        e, n, u = (np.asarray(fields[k], float) for k in TS_FIELDS[1])
+        if site_axes.upper() == "NEU":
+            return np.stack([n, e, u], axis=1)
+        return np.stack([e, n, u], axis=1)
+    msg = f"total station stream has no position fields (need x_m/y_m/z_m or easting_m/northing_m/elevation_m; got {', '.join(fields)})"
+    raise PoseStreamError(msg)
+
+
+def poses_from_streams(
+    frame_t_ns: np.ndarray,
+    ts_t_ns: np.ndarray,
+    prism_xyz: np.ndarray,
+    imu_t_ns: np.ndarray | None,
+    imu_rot: Rotation | None,
+    geometry: PlatformGeometry,
+) -> np.ndarray:
+    """(n, 4, 4) cam2world per frame (module doc). Without an IMU the heading comes from the track
+    (platform x along the velocity, level)."""
+    p = interpolate_positions(ts_t_ns, prism_xyz, frame_t_ns)
+    if imu_rot is not None and imu_t_ns is not None:
+        R_wb = interpolate_attitude(imu_t_ns, imu_rot, frame_t_ns).as_matrix()
+    else:
+        vel = np.gradient(p, axis=0)
+        yaw = np.arctan2(vel[:, 1], vel[:, 0])
+        R_wb = Rotation.from_euler("Z", yaw).as_matrix()
+    lever = geometry.cam2platform[:3, 3] - np.asarray(geometry.prism_lever_m)
+    out = np.tile(np.eye(4), (len(frame_t_ns), 1, 1))
+    out[:, :3, :3] = R_wb @ geometry.cam2platform[:3, :3]
+    out[:, :3, 3] = p + np.einsum("nij,j->ni", R_wb, lever)
+    return out
+
+
+# -- seed 003: poses from the images ------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class VisualOdometryParams:
+    """Seed 003 frame selection. The paper keeps descriptor matches closer than 0.3 (normalised
+    distance); we use Lowe's ratio test at 0.7, its usual equivalent. ``step_m``: travel between
+    kept frames (seed 003 picks frames when the distance is "in the setting range")."""
+
+    step_m: float = 0.05
+    ratio: float = 0.7
+    image_scale: float = 0.5
+    min_matches: int = 12
+    probe_every: int = 2
+
+
+def sift_displacement(
+    img_a: np.ndarray, depth_a: np.ndarray, img_b: np.ndarray, depth_b: np.ndarray, cam: CameraModel,
+    params: VisualOdometryParams = VisualOdometryParams(),
+) -> tuple[np.ndarray, int] | None:
+    """Median 3-D displacement (colour-camera frame, m) of SIFT matches from frame a to b, and the
+    match count; None with too few matches. Depth is looked up at the match pixels (seed 003 eq. 2-5:
+    the depth image is taken as registered to colour when both have the same size; otherwise the
+    depth pixel is found through the intrinsics)."""
+    import cv2
+
+    sift = cv2.SIFT_create()
+    s = params.image_scale
+
+    def feats(img: np.ndarray) -> tuple[Any, Any]:
+        g = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+        g = cv2.resize(g, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+        return sift.detectAndCompute(g, None)
+
+    ka, da = feats(img_a)
+    kb, db = feats(img_b)
+    if da is None or db is None or len(ka) < params.min_matches or len(kb) < params.min_matches:
+        return None
+    matches = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
+    good = [m[0] for m in matches if len(m) == 2 and m[0].distance < params.ratio * m[1].distance]
+    if len(good) < params.min_matches:
+        return None
+    ua = np.array([ka[m.queryIdx].pt for m in good]) / s
+    ub = np.array([kb[m.trainIdx].pt for m in good]) / s
+
+    def lift(uv: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        # colour pixel -> depth pixel by scaling (registered streams share the optical axis closely
+        # enough for a displacement estimate); then deproject with the depth intrinsics
+        sx, sy = cam.depth.width / cam.color.width, cam.depth.height / cam.color.height
+        u = np.clip(np.rint(uv[:, 0] * sx).astype(int), 0, cam.depth.width - 1)
+        v = np.clip(np.rint(uv[:, 1] * sy).astype(int), 0, cam.depth.height - 1)
+        z = depth[v, u].astype(float) * cam.depth_scale
+        x, y = undistort(cam.depth, u.astype(float), v.astype(float))
+        return np.stack([x * z, y * z, z], axis=1)
+
+    pa, pb = lift(ua, depth_a), lift(ub, depth_b)
+    ok = (pa[:, 2] > 0) & (pb[:, 2] > 0)
+    if ok.sum() < params.min_matches:
+        return None
+    return np.median(pb[ok] - pa[ok], axis=0), int(ok.sum())

@@ -1,0 +1,176 @@
+"""Benchmark of ISSUE 7 analysis I: turntable reconstruction accuracy and speed on simulator sessions.
+
+For each sensor (D435i, Kinect v2) a 36-view turntable session of a maize plant is simulated (or
+reused with --sessions), reconstructed with ``reconstruct_session`` (ours), and, in the same run, with
+the reference: Open3D's plain pairwise point-to-plane ICP chain over the same views (same
+deprojection, same initial poses from the recorded angles, same merge / levelling / filters).
+
+Accuracy: median point-to-surface distance (mm) from every plant point to the simulator's
+noise-free plant mesh (``truth.ply``, stem and leaf faces), in the truth frame, with no fitting:
+our plant frame is mapped to the simulator's through the first used view's true camera pose
+(``sim_truth`` attrs, used only for scoring). Speed: wall time of the whole reconstruction and the
+process's peak RSS. Targets (ISSUE 7): D435i <= 2 mm, Kinect v2 <= 3 mm, <= 20 s, <= 4 GB.
+
+    .venv/bin/python bench/reconstruct.py [--sessions DIR] [--sensors d435i kinect_v2] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+
+from phenorig.analysis.errors import CalibrationError
+from phenorig.analysis.reconstruct.axis import CharucoBoard, estimate_axis_from_data
+from phenorig.analysis.reconstruct.pipeline import (
+    ReconstructParams,
+    _finish,
+    _read_views,
+    _Timer,
+    _transformed,
+    reconstruct_session,
+)
+from phenorig.analysis.reconstruct.registration import icp_chain_reference, prepare
+from phenorig.analysis.reconstruct.turntable import crop_cylinder, initial_poses, merge
+from phenorig.analysis.filters._util import select
+from phenorig.analysis.store_io import open_session
+from phenorig.store import SessionReader
+
+
+def simulate(out: Path, sensor: str, views: int) -> Path:
+    from phenorig.sim.spec import parse_spec
+    from phenorig.sim.writers import write_session_store
+
+    spec = parse_spec({"rig": {"kind": "turntable", "sensor": sensor, "views": views},
+                       "plants": [{"id": "P1", "species": "maize", "leaves": 6}]})
+    return write_session_store(spec, out / sensor)[0]
+
+
+def truth_scene(plant_dir: Path) -> o3d.t.geometry.RaycastingScene:
+    from phenorig.sim.writers import read_ply_labels
+
+    v, tri, _, lab = read_ply_labels(plant_dir / "truth.ply")
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(tri[lab > 0]))
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+    return scene
+
+
+def ours2sim(store: Path, frame_index: int, pose0: np.ndarray) -> np.ndarray:
+    """Our plant frame -> the simulator's plant frame, through the true pose of one used view."""
+    r = SessionReader(store)
+    cam = r.stream(f"cameras/{r.cameras()[0]}")
+    st, cal = cam.attrs["sim_truth"], cam.attrs["calibration"]
+    d2c = np.eye(4)
+    d2c[:3, :3] = np.reshape(cal["depth_to_color"]["rotation"], (3, 3))
+    d2c[:3, 3] = cal["depth_to_color"]["translation"]
+    color2tt = np.asarray(st["cam2turntable"][frame_index]) @ np.linalg.inv(d2c)
+    return np.linalg.inv(np.asarray(st["plant2turntable"])) @ color2tt @ np.linalg.inv(pose0)
+
+
+def score(cloud: o3d.geometry.PointCloud, T: np.ndarray, scene: o3d.t.geometry.RaycastingScene) -> dict[str, float]:
+    p = np.asarray(cloud.points) @ T[:3, :3].T + T[:3, 3]
+    d = scene.compute_distance(o3d.core.Tensor(p.astype(np.float32))).numpy()
+    return {"median_mm": float(np.median(d) * 1e3), "p90_mm": float(np.quantile(d, 0.9) * 1e3), "points": int(len(d))}
+
+
+def reference(store: Path, params: ReconstructParams) -> tuple[o3d.geometry.PointCloud, np.ndarray, int, float]:
+    """Plain pairwise point-to-plane ICP chain on the same views; returns cloud, pose0, frame, seconds."""
+    t0 = time.perf_counter()
+    timer = _Timer()
+    sess = open_session(store, turntable_step_deg=params.turntable_step_deg)
+    angles = np.asarray(sess.angles_deg, float)
+    clouds, infos = _read_views(sess, list(range(len(sess))), params, timer)
+    axis = estimate_axis_from_data(clouds, list(angles))
+    poses0 = initial_poses(axis, angles)
+    cropped = [select(c, crop_cylinder(_transformed(c, T), params.crop_radius_m, params.crop_z_m)) for c, T in zip(clouds, poses0, strict=True)]
+    v = params.registration.voxel_size
+    poses = icp_chain_reference([prepare(c, v) for c in cropped], poses0, v)
+    merged = merge(cropped, poses, params.output_voxel_m)
+    plant, _, _, w2p = _finish(merged, params, {}, timer, {}, np.zeros(3), turntable=True)
+    return plant, w2p @ poses[0], int(infos[0]["frame_index"]), time.perf_counter() - t0
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sessions", type=Path, default=None, help="dir with <sensor>/P1/session.zarr (else simulated)")
+    ap.add_argument("--sensors", nargs="+", default=["d435i", "kinect_v2"])
+    ap.add_argument("--views", type=int, default=36)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    tmp = None
+    root = args.sessions
+    if root is None:
+        tmp = tempfile.TemporaryDirectory(prefix="phenorig-bench-")
+        root = Path(tmp.name)
+    out = {}
+    params = ReconstructParams()
+    for sensor in args.sensors:
+        store = root / sensor / "P1" / "session.zarr"
+        if not store.exists():
+            store = simulate(root, sensor, args.views)
+        scene = truth_scene(store.parent)
+        t0, c0 = time.perf_counter(), time.process_time()
+        res = reconstruct_session(store, params)
+        ours_s, ours_cpu = time.perf_counter() - t0, time.process_time() - c0
+        rep = res.report
+        fi = rep["views"][rep["views_used"][0]]["frame_index"]
+        ours = score(res.cloud, ours2sim(store, fi, res.view_poses[0]), scene)
+        # the same session with the axis from the plate's ChArUco board (the rig config's board spec;
+        # the simulator records it with its truth)
+        ch = SessionReader(store).stream(f"cameras/{sensor}").attrs["sim_truth"]["charuco"]
+        board = CharucoBoard(ch["squares"], ch["squares"], ch["square_m"], ch["marker_m"], ch["dictionary"])
+        t1 = time.perf_counter()
+        try:
+            res_c = reconstruct_session(store, dataclasses.replace(params, calibration_store=str(store), charuco=board))
+            fi_c = res_c.report["views"][res_c.report["views_used"][0]]["frame_index"]
+            charuco = {**score(res_c.cloud, ours2sim(store, fi_c, res_c.view_poses[0]), scene),
+                       "seconds": round(time.perf_counter() - t1, 2), "axis_residual_mm": res_c.report["axis"]["residual_m"] * 1e3}
+        except CalibrationError as exc:
+            charuco = {"error": str(exc)}
+        ref_cloud, ref_pose0, ref_fi, ref_s = reference(store, params)
+        ref = score(ref_cloud, ours2sim(store, ref_fi, ref_pose0), scene)
+        fit = [v.get("fitness") for v in rep["views"]]
+        rmse = [v.get("inlier_rmse_m") for v in rep["views"]]
+        out[sensor] = {
+            "ours": {**ours, "seconds": round(ours_s, 2), "cpu_seconds": round(ours_cpu, 2), "views_used": len(rep["views_used"]),
+                     "views_rejected": rep["views_rejected"], "median_view_fitness": float(np.median([f for f in fit if f is not None])),
+                     "median_view_inlier_rmse_mm": float(np.median([r for r in rmse if r is not None]) * 1e3),
+                     "timings_s": rep["timings_s"]},
+            "ours_charuco_axis": charuco,
+            "reference_icp_chain": {**ref, "seconds": round(ref_s, 2)},
+            "ratio_median_distance": ours["median_mm"] / ref["median_mm"],
+            "ratio_seconds": ours_s / ref_s,
+        }
+        o, r = out[sensor]["ours"], out[sensor]["reference_icp_chain"]
+        print(f"{sensor}: ours median {o['median_mm']:.2f} mm (p90 {o['p90_mm']:.2f}) in {o['seconds']:.1f} s "
+              f"({o['cpu_seconds']:.1f} s CPU, load {os.getloadavg()[0]:.1f}), "
+              f"{o['views_used']} views, fitness {o['median_view_fitness']:.3f}, RMSE {o['median_view_inlier_rmse_mm']:.2f} mm | "
+              f"reference ICP chain {r['median_mm']:.2f} mm in {r['seconds']:.1f} s | ratio distance "
+              f"{out[sensor]['ratio_median_distance']:.2f}, time {out[sensor]['ratio_seconds']:.2f}")
+        if "median_mm" in charuco:
+            print(f"  {sensor} with the ChArUco axis: median {charuco['median_mm']:.2f} mm (p90 {charuco['p90_mm']:.2f}), "
+                  f"axis residual {charuco['axis_residual_mm']:.2f} mm, {charuco['seconds']:.1f} s")
+        else:
+            print(f"  {sensor} with the ChArUco axis: {charuco['error']}")
+    peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
+    out["peak_rss_gb"] = round(peak_gb, 3)
+    print(f"peak RSS {peak_gb:.2f} GB (whole benchmark process)")
+    if args.json:
+        print(json.dumps(out, indent=1))
+    if tmp is not None:
+        tmp.cleanup()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
