@@ -30,7 +30,8 @@ EVENT_FIELDS: dict[str, tuple[str, tuple[int, ...]]] = {
     "data": ("str", ()),  # JSON object
 }
 
-#: target uncompressed bytes per chunk of a scalar stream; large, so a 200 Hz IMU is a few files an hour
-SCALAR_CHUNK_BYTES = 4 << 20
+#: target uncompressed bytes per chunk of a scalar field: 64 Ki int64 samples, so a 200 Hz IMU
+#: writes one file per field every 5.5 min, and the one-chunk buffer per field stays small
+SCALAR_CHUNK_BYTES = 512 << 10
 #: frames per chunk of an image field (several frames per file, lz4 and JPEG both stay fast)
 FRAMES_PER_CHUNK = 4

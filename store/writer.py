@@ -102,6 +102,54 @@ def clock_correlation() -> dict[str, int]:
     return {"monotonic_ns": best[0], "utc_ns": best[1], "uncertainty_ns": max(1, best[2] // 2)}
 
 
+class _Tail:
+    """The samples of one field since the start of its current chunk, in a one-chunk numpy buffer.
+
+    A full buffer is handed to the chunk writer whole (no copy) and a fresh one started, so memory
+    per field is about one chunk plus the chunks in flight, whatever the sample rate.
+    """
+
+    def __init__(self, dtype: str, shape: tuple[int, ...], chunk: int) -> None:
+        self.dtype, self.shape, self.chunk = dtype, shape, chunk
+        self.start = 0  # index of the first sample in the buffer
+        self.n = 0
+        self._buf: Any = None
+
+    def _fresh(self) -> Any:
+        if self.dtype == "str":
+            return []
+        return np.empty((self.chunk, *self.shape), dtype=self.dtype)
+
+    def push(self, values: Any, offset: int, count: int) -> int:
+        """Copy up to ``count`` samples of ``values`` from ``offset``; returns how many fit."""
+        if self._buf is None:
+            self._buf = self._fresh()
+        take = min(count, self.chunk - self.n)
+        if self.dtype == "str":
+            self._buf.extend(values[offset : offset + take])
+        else:
+            self._buf[self.n : self.n + take] = values[offset : offset + take]
+        self.n += take
+        return take
+
+    @property
+    def full(self) -> bool:
+        return self.n == self.chunk
+
+    def take_full(self) -> Any:
+        """The full buffer, handed over; the tail moves on to the next chunk."""
+        data, self._buf = self._buf, None
+        self.start += self.chunk
+        self.n = 0
+        return np.asarray(data, dtype=str) if self.dtype == "str" else data
+
+    def partial(self) -> Any:
+        """A copy of the samples so far (the buffer stays, to be completed)."""
+        if self.dtype == "str":
+            return np.asarray(self._buf[: self.n], dtype=str)
+        return self._buf[: self.n].copy()
+
+
 class StreamWriter:
     """Appends samples to one stream; feed it from one thread (it is locked, so a flusher may join).
 
@@ -139,8 +187,7 @@ class StreamWriter:
                 config={"write_empty_chunks": True},
                 **kwargs,
             )
-        self._tail: dict[str, list[Any]] = {name: [] for name in self._fields}
-        self._tail_start: dict[str, int] = dict.fromkeys(self._fields, 0)
+        self._tail = {name: _Tail(dtype, shape, self._chunk[name]) for name, (dtype, shape) in self._fields.items()}
         self._capacity: dict[str, int] = dict.fromkeys(self._fields, 0)
         self._n = 0
         self._committed = 0
@@ -166,12 +213,9 @@ class StreamWriter:
     def append(self, **values: Any) -> None:
         """Append one sample; every field (and ``t_host_ns``) must be given."""
         self._check_names(values)
-        converted = {name: self._convert(name, values[name]) for name in self._fields}
+        converted = {name: self._convert(name, values[name], ()) for name in self._fields}
         with self._lock:
-            for name, value in converted.items():
-                self._tail[name].append(value)
-            self._n += 1
-            self._after_append()
+            self._push(converted, 1)
 
     def extend(self, **values: Any) -> None:
         """Append many samples at once: each field an array with a leading sample axis."""
@@ -181,12 +225,22 @@ class StreamWriter:
             msg = f"stream {self.path}: extend() got fields of different lengths {lengths}"
             raise StreamError(msg)
         count = next(iter(lengths.values()))
-        converted = {name: [self._convert(name, v) for v in values[name]] for name in self._fields}
+        converted = {name: self._convert(name, values[name], (count,)) for name in self._fields}
         with self._lock:
-            for name, items in converted.items():
-                self._tail[name].extend(items)
-            self._n += count
-            self._after_append()
+            self._push(converted, count)
+
+    def _push(self, converted: dict[str, Any], count: int) -> None:
+        """Move ``count`` converted samples per field into the tails, writing each chunk that fills."""
+        for name, values in converted.items():
+            tail = self._tail[name]
+            offset = 0
+            while offset < count:
+                offset += tail.push(values, offset, count - offset)
+                if tail.full:
+                    self._write(name, full_chunks_only=True)
+        self._n += count
+        if time.monotonic() - self._last_commit >= self._session.flush_interval_s:
+            self._flush_locked()
 
     def count_drop(self, n: int = 1, reason: str = "dropped") -> None:
         """Count samples that never reached the store (stored in the stream's ``dropped`` attribute)."""
@@ -212,24 +266,19 @@ class StreamWriter:
             msg = f"stream {self.path}: missing fields {missing}, unknown fields {extra}; fields are {sorted(wanted)}"
             raise StreamError(msg)
 
-    def _convert(self, name: str, value: Any) -> Any:
+    def _convert(self, name: str, value: Any, lead: tuple[int, ...]) -> Any:
+        """``value`` as an array of shape ``lead + field shape`` (a list of str for text fields)."""
         dtype, shape = self._fields[name]
         if dtype == "str":
-            return str(value)
+            return [str(v) for v in value] if lead else [str(value)]
         arr = np.asarray(value, dtype=dtype)
-        if arr.shape != shape:
-            msg = f"stream {self.path}: field {name!r} has shape {arr.shape}, expected {shape}"
+        if arr.shape != (*lead, *shape):
+            got = arr.shape[len(lead):] if lead else arr.shape
+            msg = f"stream {self.path}: field {name!r} has shape {got}, expected {shape}"
             raise StreamError(msg)
-        return arr
+        return arr.reshape((1, *shape)) if not lead else arr
 
     # -- writing -------------------------------------------------------------------------------
-    def _after_append(self) -> None:
-        for name in self._fields:
-            if len(self._tail[name]) >= self._chunk[name]:
-                self._write(name, full_chunks_only=True)
-        if time.monotonic() - self._last_commit >= self._session.flush_interval_s:
-            self._flush_locked()
-
     def _write(self, name: str, *, full_chunks_only: bool) -> None:
         """Write the tail of ``name`` (whole chunks only, or all of it) on the session's pool.
 
@@ -238,11 +287,10 @@ class StreamWriter:
         """
         tail = self._tail[name]
         chunk = self._chunk[name]
-        count = (len(tail) // chunk) * chunk if full_chunks_only else len(tail)
-        if count == 0:
+        if full_chunks_only and not tail.full or tail.n == 0:
             return
-        start = self._tail_start[name]
-        end = start + count
+        start = tail.start
+        end = start + tail.n
         arr = self._arrays[name]
         if end > self._capacity[name]:
             grow = max(end, 2 * self._capacity[name])
@@ -250,18 +298,11 @@ class StreamWriter:
             self._drain()  # a resize replaces zarr.json: no write of this stream may be in flight
             self._guard(lambda: arr.resize((grow, *arr.shape[1:])), name, start, end)
             self._capacity[name] = grow
-        if self._fields[name][0] == "str":
-            data = np.asarray(tail[:count], dtype=object).astype(str)
-        else:
-            data = np.stack(tail[:count])
+        data = tail.take_full() if tail.full else tail.partial()
         job = self._session._pool.submit(self._guard, lambda: arr.__setitem__(slice(start, end), data), name, start, end)
         self._inflight.append(job)
         while len(self._inflight) > self._session.max_inflight:
             self._inflight.popleft().result()
-        done = (count // chunk) * chunk
-        if done:
-            del tail[:done]
-            self._tail_start[name] = start + done
 
     def _guard(self, op: Any, name: str, start: int, end: int) -> None:
         try:
