@@ -254,7 +254,11 @@ def write_turntable_session(sim: TurntableSim, store_path: Path, *, workers: int
     spec, rig, plan, sensor = sim.spec, sim.spec.rig, sim.plan, sim.sensor
     pspec = spec.plants[sim.plant_index]
     kind = "continuous" if plan.continuous else "turntable"
-    config = {"sim": spec.to_dict(), "session": {"kind": rig.kind, "plant_id": pspec.id}}
+    # the rig's own calibration as a real rig config carries it (analysis reads config, never sim_truth)
+    plate = sim.plate
+    charuco = {"squares_x": plate.squares, "squares_y": plate.squares, "square_length_m": plate.square_m,
+               "marker_length_m": plate.marker_m, "dictionary": plate.dictionary}
+    config = {"sim": spec.to_dict(), "session": {"kind": rig.kind, "plant_id": pspec.id}, "charuco": charuco}
     with SessionWriter(store_path, kind=kind, metadata=_metadata(spec, pspec.id, pspec.genotype), config=config,
                        session_id=_session_id(spec, pspec.id), fsync=False) as w:
         cal = sensor.calibration
@@ -310,9 +314,11 @@ def write_row_session(sim: RowSim, store_path: Path, *, workers: int = 2) -> Non
     SessionWriter = _session_writer()
     spec, rig, plan, sensor = sim.spec, sim.spec.rig, sim.plan, sim.sensor
     ids = [p.id for p in spec.plants]
-    config = {"sim": spec.to_dict(), "session": {"kind": "row", "plants": ids}}
     pp = plan.params
     site = _site_transform()
+    # lever arms and boresight as the rig's config states them (the depth camera's mount)
+    platform = {"prism_lever_m": list(pp.prism_lever_m), "cam2platform": _mat(plan.cam2platform), "site_axes": "ENU"}
+    config = {"sim": spec.to_dict(), "session": {"kind": "row", "plants": ids}, "platform": platform}
     truth = {
         "frames": "cam2row: depth camera pose in the row frame (ground z = 0, row along +x)",
         "cam2row": [_mat(m) for m in plan.cam2row],
