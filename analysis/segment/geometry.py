@@ -1,0 +1,148 @@
+"""Point-cloud helpers shared by row splitting, organ segmentation and the leaf traits.
+
+Why here: segmentation and traits need the same few primitives (voxel grid with a map back to the
+full-resolution points, normals + curvature, Euclidean connected components, RANSAC line); they
+are kept small and pure over numpy arrays so every stage can be tested without files.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+
+@dataclass(frozen=True)
+class Voxelised:
+    """Voxel-grid centroids (seed 001 / seed 003 voxel filter) and, for every input point, its voxel."""
+
+    points: np.ndarray  # (M, 3) centroid of the input points of each occupied voxel
+    inverse: np.ndarray  # (N,) voxel index of every input point
+
+
+def voxel_down(points: np.ndarray, voxel_m: float) -> Voxelised:
+    """Average the points in each ``voxel_m`` cube (seed 003 §2.3: 1 mm voxel grid, points averaged).
+
+    The inverse index carries labels found on the coarse cloud back to every original point.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) == 0:
+        return Voxelised(np.empty((0, 3)), np.empty(0, dtype=np.int64))
+    keys = np.floor((pts - pts.min(axis=0)) / voxel_m).astype(np.int64)
+    dims = keys.max(axis=0) + 1
+    flat = np.ravel_multi_index(keys.T, dims)  # one int64 per voxel: a 1-D unique is ~10x faster than axis=0
+    _, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    sums = np.zeros((len(counts), 3))
+    np.add.at(sums, inverse, pts)
+    return Voxelised(sums / counts[:, None], inverse)
+
+
+def normals_and_curvature(points: np.ndarray, k: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals and surface variation ``l0 / (l0 + l1 + l2)`` from the k-neighbour covariance.
+
+    Surface variation is the curvature used by PCL's region growing (seeds 001 and 002 grow from
+    the point of least curvature).
+    """
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=k))
+    normals = np.asarray(pc.normals).copy()
+    covs = np.asarray(o3d.geometry.PointCloud.estimate_point_covariances(pc, o3d.geometry.KDTreeSearchParamKNN(knn=k)))
+    eig = np.linalg.eigvalsh(covs)  # ascending
+    curvature = eig[:, 0] / np.maximum(eig.sum(axis=1), 1e-18)
+    return normals, curvature
+
+
+def radius_components(points: np.ndarray, radius_m: float, mask: np.ndarray | None = None) -> np.ndarray:
+    """Euclidean clustering (seed 001 background removal, seed 002 recovery): connected components of
+    the graph linking points closer than ``radius_m``. Returns a label per point (-1 where masked out).
+    """
+    n = len(points)
+    labels = np.full(n, -1, dtype=np.int64)
+    idx = np.arange(n) if mask is None else np.flatnonzero(mask)
+    if len(idx) == 0:
+        return labels
+    pairs = cKDTree(points[idx]).query_pairs(radius_m, output_type="ndarray")
+    m = len(idx)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(m, m)) if len(pairs) else coo_matrix((m, m))
+    _, comp = connected_components(graph, directed=False)
+    labels[idx] = comp
+    return labels
+
+
+def ransac_line(
+    points: np.ndarray, threshold_m: float, iterations: int = 200, rng: np.random.Generator | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fit a 3-D line by RANSAC with 2-point samples (seed 001 eq. 4), refined by PCA on the inliers.
+
+    Returns ``(point_on_line, unit_direction, inlier_mask)``.
+    """
+    rng = rng or np.random.default_rng(0)
+    all_pts = np.asarray(points, dtype=np.float64)
+    # hypotheses are scored on a subset (the consensus of 4000 points ranks lines as well as of all)
+    pts = all_pts if len(all_pts) <= 4000 else all_pts[rng.choice(len(all_pts), 4000, replace=False)]
+    best = np.zeros(len(pts), dtype=bool)
+    best_line = None
+    for _ in range(iterations):
+        i, j = rng.choice(len(pts), size=2, replace=False)
+        d = pts[j] - pts[i]
+        norm = np.linalg.norm(d)
+        if norm < 1e-9:
+            continue
+        d /= norm
+        rel = pts - pts[i]
+        dist = np.linalg.norm(rel - np.outer(rel @ d, d), axis=1)
+        inl = dist < threshold_m
+        if inl.sum() > best.sum():
+            best, best_line = inl, (pts[i], d)
+    if best_line is None:
+        best = np.ones(len(all_pts), dtype=bool)
+    else:
+        rel = all_pts - best_line[0]
+        best = np.linalg.norm(rel - np.outer(rel @ best_line[1], best_line[1]), axis=1) < threshold_m
+        if best.sum() < 2:
+            best = np.ones(len(all_pts), dtype=bool)
+    centre = all_pts[best].mean(axis=0)
+    evals, evecs = np.linalg.eigh(np.cov((all_pts[best] - centre).T))  # principal axis of the inliers
+    direction = evecs[:, -1] / np.linalg.norm(evecs[:, -1])
+    return centre, direction, best
+
+
+def fit_plane_lsq(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares plane ``n . x + d = 0`` with ``n`` pointing to +z."""
+    centre = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - centre, full_matrices=False)
+    n = vt[2]
+    if n[2] < 0:
+        n = -n
+    return n, float(-n @ centre)
+
+
+def geodesic_assign(points: np.ndarray, sources: list[np.ndarray], radius_m: float) -> np.ndarray:
+    """Index of the geodesically nearest source group for every point (-1 when not connected).
+
+    Multi-source Dijkstra on the graph of point pairs closer than ``radius_m``: a point belongs to the
+    source (stem foot, petiole) it is connected to by the shortest path over the plant surface.
+    """
+    from scipy.sparse.csgraph import dijkstra
+
+    n = len(points)
+    pr = cKDTree(points).query_pairs(radius_m, output_type="ndarray")
+    if len(pr):
+        w = np.linalg.norm(points[pr[:, 0]] - points[pr[:, 1]], axis=1) + 1e-9
+        g = coo_matrix((w, (pr[:, 0], pr[:, 1])), shape=(n, n))
+    else:
+        g = coo_matrix((n, n))
+    src = np.concatenate(sources)
+    owner = np.full(n, -1, dtype=np.int64)
+    owner[np.concatenate(sources)] = np.concatenate([np.full(len(s), i) for i, s in enumerate(sources)])
+    dist, _, origin = dijkstra(g, directed=False, indices=src, min_only=True, return_predecessors=True)
+    lab = np.full(n, -1, dtype=np.int64)
+    ok = np.isfinite(dist) & (origin >= 0)
+    lab[ok] = owner[origin[ok]]
+    lab[src] = owner[src]
+    return lab

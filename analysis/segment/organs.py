@@ -1,0 +1,455 @@
+"""Stem vs leaves and individual leaves, bottom-up by insertion height (maize and sugar beet).
+
+Why not region growing alone: seeds 001/002 grow regions on normals, which splits curved maize
+leaves into many regions and, worse, merges a leaf's base with the stem it hugs. What separates the
+leaves of a maize seedling is the stem: once the stem tube is taken out, the blades are (almost
+always) separate Euclidean clusters. So the default ``method="stem_cylinder"``:
+
+1. voxel grid (seed 001 / seed 003 voxel filter) for speed; soil below ``soil_tolerance_m`` dropped;
+2. the stem is tracked upward slab by slab as a ring around the axis found at its foot: leaves only
+   ever lie outside the stem, so the innermost points of every azimuth sector are stem surface; it
+   ends where the ring is seen in too few sectors or grows (a whorl of leaves, not a tapering stem)
+   — sugar beet has a ``crown`` instead: the dome of the beet top at the rosette centre;
+3. points on the stem surface (within ``surface_tolerance_m``) or inside it are stem;
+4. the rest, beyond a small margin around the stem shell, is clustered (Euclidean, seed 001 / seed
+   002); a cluster that still holds several leaves shows several separate attachments near the stem
+   and is split from them by geodesic distance over the surface (``split="region_growing"``: seeds
+   001/002's region growing on normals and curvature with Euclidean recovery instead); the margin's
+   points go back to the leaves they touch;
+5. clusters too small to be a leaf go to the nearest leaf when touching one (seed 002 recovery);
+6. leaves are numbered bottom-up by insertion height (the z of the leaf point nearest the axis).
+
+``method="region_growing"`` runs seed 002's pipeline unchanged (region growing + recovery on the
+whole plant, the stem being the region nearest the axis) for comparison on the benchmark.
+Labels follow the simulator's contract (docs/sim.md): 0 scene/unassigned, 1 stem (or crown),
+``leaf_index + 1`` for leaf ``leaf_index``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from phenorig.analysis.errors import SegmentationError
+from phenorig.analysis.segment.geometry import geodesic_assign, normals_and_curvature, radius_components, voxel_down
+from phenorig.analysis.segment.region_growing import RegionGrowingParams, recover, region_growing
+
+LABEL_SCENE = 0
+LABEL_STEM = 1
+SPECIES = ("maize", "sugar_beet")
+
+
+def leaf_label(leaf_index: int) -> int:
+    """Label of leaf ``leaf_index`` (1-based, bottom-up), as in the simulator."""
+    return leaf_index + 1
+
+
+@dataclass(frozen=True)
+class OrganParams:
+    species: str = "maize"
+    method: str = "stem_cylinder"  # or "region_growing" (seed 002 as published)
+    voxel_m: float = 0.002
+    soil_tolerance_m: float = 0.003
+    slab_m: float = 0.004  # stem tracking slab height
+    foot_height_m: float = 0.006  # slab above the soil where the stem foot is found
+    surface_tolerance_m: float = 0.0018  # |distance to axis - radius| below this is stem surface
+    coverage: float = 0.55  # fraction of 16 azimuth sectors the stem ring must be seen in
+    max_gap_slabs: int = 2
+    cluster_radius_m: float = 0.0035  # Euclidean clustering of the leaf points
+    min_leaf_points: int = 40  # on the voxel grid
+    min_leaf_extent_m: float = 0.015
+    crown_radius_m: float = 0.03  # sugar beet: the crown (beet top) is a dome of ~3 cm radius
+    crown_height_m: float = 0.022
+    crown_clear_m: float = 0.05  # ... and petioles are only apart beyond this radius; they are recovered inward
+    petiole_ring_m: float = 0.015  # width of the ring outside crown_clear_m where petioles anchor leaves
+    min_petiole_points: int = 8
+    foot_search_m: float = 0.025  # maize: the stem foot is looked for this close to the plant's xy median
+    soil_residue_height_m: float = 0.02  # maize: flat (|n_z| > 0.9) points below this, off the stem, are soil
+    stem_margin_m: float = 0.003  # maize: leaves are clustered beyond the stem shell + this margin
+    attach_max_m: float = 0.03  # a leaf reaches within this of the stem surface (else: a neighbour's leaf, noise)
+    split: str = "geodesic"  # how a cluster with several stem attachments is split; or "region_growing"
+    attach_reach_m: float = 0.006  # a cluster's points this far beyond the stem shell are its attachments
+    min_attachment_points: int = 5
+    split_min_fraction: float = 0.2  # a region-growing split keeps regions at least this share of the cluster
+    region_growing: RegionGrowingParams = field(default_factory=RegionGrowingParams)
+
+
+@dataclass(frozen=True)
+class Stem:
+    centre_xy: np.ndarray  # axis at the foot
+    top_z: float
+    radius_m: float  # median radius of the tracked rings
+    slabs: np.ndarray  # (S, 4): z_mid, cx, cy, r of every tracked slab
+    surface_tolerance_m: float = 0.0018
+
+
+@dataclass(frozen=True)
+class OrganSegmentation:
+    labels: np.ndarray  # (N,) per input point
+    stem: Stem
+    insertions_z: tuple[float, ...]  # per leaf, bottom-up
+    leaf_count: int
+    method: str
+    params: dict
+
+    def leaf_mask(self, leaf_index: int) -> np.ndarray:
+        return self.labels == leaf_label(leaf_index)
+
+    @property
+    def stem_mask(self) -> np.ndarray:
+        return self.labels == LABEL_STEM
+
+
+def _circle(xy: np.ndarray) -> tuple[np.ndarray, float] | None:
+    a = np.c_[2 * xy, np.ones(len(xy))]
+    b = (xy**2).sum(axis=1)
+    try:
+        sol, *_ = np.linalg.lstsq(a, b, rcond=None)
+    except np.linalg.LinAlgError:
+        return None
+    r2 = sol[2] + sol[0] ** 2 + sol[1] ** 2
+    return (sol[:2], float(np.sqrt(r2))) if r2 > 0 else None
+
+
+def _inner_ring(xy: np.ndarray, centre: np.ndarray, r_max: float, sectors: int = 16) -> tuple[np.ndarray, float, float] | None:
+    """Stem ring in one slab: leaves only ever lie *outside* the stem, so in every azimuth sector the
+    innermost points are stem surface. Returns (centre, radius, azimuth coverage) from a circle fitted
+    to the per-sector inner points (30 % distance quantile)."""
+    rel = xy - centre
+    d = np.hypot(rel[:, 0], rel[:, 1])
+    sel = d < r_max
+    if sel.sum() < 6:
+        return None
+    rel, d, xy = rel[sel], d[sel], xy[sel]
+    sec = ((np.arctan2(rel[:, 1], rel[:, 0]) + np.pi) / (2 * np.pi) * sectors).astype(int) % sectors
+    inner = []
+    for k in range(sectors):
+        m = sec == k
+        if m.sum() >= 1:
+            q = np.quantile(d[m], 0.3)
+            inner.append(xy[m][d[m] <= q + 1e-9])
+    if len(inner) < 3:
+        return None
+    ring = np.vstack(inner)
+    c = _circle(ring)
+    if c is None:
+        return None
+    cov = len(inner) / sectors
+    return c[0], c[1], cov
+
+
+def track_stem(points: np.ndarray, params: OrganParams) -> Stem:
+    """Find the stem foot above the soil and follow the stem ring upward (module doc step 2)."""
+    z = points[:, 2]
+    lo = params.soil_tolerance_m
+    foot_sel = (z >= lo) & (z < lo + params.foot_height_m)
+    if params.species == "maize" and foot_sel.sum() >= 20:
+        # soil the reconstruction left above the tolerance is flat (vertical normals); a stem's side is not
+        low = np.flatnonzero(z < lo + params.foot_height_m + 0.01)
+        nrm, _ = normals_and_curvature(points[low], 12)
+        upright = np.zeros(len(points), dtype=bool)
+        upright[low] = np.abs(nrm[:, 2]) < 0.6
+        if (foot_sel & upright).sum() >= 6:
+            foot_sel &= upright
+        # the leaves converge on the stem: the foot lies under the plant, not under a soil or rim remnant
+        band = points[(z > lo + 0.012) & (z < np.quantile(z, 0.5))]
+        if len(band) >= 20:
+            guess = np.median(band[:, :2], axis=0)
+            near = np.linalg.norm(points[:, :2] - guess, axis=1) < params.foot_search_m
+            if (foot_sel & near).sum() >= 6:
+                foot_sel &= near
+    foot = points[foot_sel]
+    if len(foot) < 6:
+        foot = points[z <= np.quantile(z, 0.02)]
+    if len(foot) < 3:
+        msg = f"no stem foot found: {len(foot)} points just above the soil; is the cloud levelled with the soil at z = 0 (--up)?"
+        raise SegmentationError(msg)
+    centre = np.median(foot[:, :2], axis=0)
+    r0 = float(np.clip(np.median(np.linalg.norm(foot[:, :2] - centre, axis=1)), 0.001, 0.03))
+    if params.species == "sugar_beet":
+        top = lo + params.crown_height_m
+        return Stem(centre, float(top), params.crown_radius_m, np.array([[top / 2, centre[0], centre[1], params.crown_radius_m]]))
+    ring = _inner_ring(foot[:, :2], centre, 2.5 * r0 + 0.003)
+    if ring is not None and ring[1] < 0.03:
+        centre, r0 = ring[0], ring[1]
+    slabs = []
+    r_cur, gap = r0, 0
+    zb = lo
+    zmax = float(z.max())
+    top = lo + params.slab_m
+    while zb < zmax:
+        sel = (z >= zb) & (z < zb + params.slab_m)
+        ring = _inner_ring(points[sel, :2], centre, 1.6 * r_cur + 0.003)
+        ok = (
+            ring is not None
+            and ring[2] >= params.coverage
+            and 0.5 * r_cur <= ring[1] <= 1.15 * r_cur + 0.0005  # stems taper upward; a growing ring is a whorl of leaves
+            and np.linalg.norm(ring[0] - centre) < 0.5 * r_cur + 0.001
+        )
+        if ok:
+            centre = 0.7 * centre + 0.3 * ring[0]
+            r_cur = 0.7 * r_cur + 0.3 * ring[1]
+            slabs.append([zb + params.slab_m / 2, centre[0], centre[1], r_cur])
+            top = zb + params.slab_m
+            gap = 0
+        else:
+            gap += 1
+            if gap > params.max_gap_slabs:
+                break
+        zb += params.slab_m
+    sl = np.array(slabs) if slabs else np.array([[lo, centre[0], centre[1], r0]])
+    sl, tol = _refine_rings(points, sl, params)
+    return Stem(np.asarray(sl[0, 1:3]), float(top), float(np.median(sl[:, 3])), sl, tol)
+
+
+def _refine_rings(points: np.ndarray, sl: np.ndarray, params: OrganParams) -> tuple[np.ndarray, float]:
+    """Re-centre each slab's radius on the median residual of the points near its ring (the 30 %
+    quantile rings sit inside the noisy surface) and size the surface tolerance from the residual
+    spread (2.5 sigma, MAD estimate) so a noisier sensor gets a wider stem shell."""
+    sl = sl.copy()
+    band = 2.0 * params.surface_tolerance_m
+    all_res = []
+    z = points[:, 2]
+    for i in range(len(sl)):
+        m = np.abs(z - sl[i, 0]) <= params.slab_m / 2
+        res = np.hypot(points[m, 0] - sl[i, 1], points[m, 1] - sl[i, 2]) - sl[i, 3]
+        res = res[np.abs(res) < band]
+        if len(res) >= 6:
+            sl[i, 3] += float(np.median(res))
+            all_res.append(res - np.median(res))
+    if not all_res:
+        return sl, params.surface_tolerance_m
+    r = np.concatenate(all_res)
+    sigma = 1.4826 * float(np.median(np.abs(r)))
+    return sl, float(np.clip(2.5 * sigma, params.surface_tolerance_m, 3 * params.surface_tolerance_m))
+
+
+def _stem_frame(points: np.ndarray, stem: Stem) -> tuple[np.ndarray, np.ndarray]:
+    """Distance of every point to the stem axis and the stem radius at its height (interpolated)."""
+    sl = stem.slabs
+    zq = np.clip(points[:, 2], sl[0, 0], sl[-1, 0])
+    cx = np.interp(zq, sl[:, 0], sl[:, 1])
+    cy = np.interp(zq, sl[:, 0], sl[:, 2])
+    r = np.interp(zq, sl[:, 0], sl[:, 3])
+    return np.hypot(points[:, 0] - cx, points[:, 1] - cy), r
+
+
+def segment_organs(points: np.ndarray, params: OrganParams = OrganParams()) -> OrganSegmentation:
+    """Organ labels for a single-plant cloud (levelled, z up, soil at z = 0, metres)."""
+    if params.species not in SPECIES:
+        msg = f"unknown species {params.species!r}; use one of {', '.join(SPECIES)}"
+        raise SegmentationError(msg)
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) < params.min_leaf_points:
+        msg = f"plant cloud has {len(pts)} points, fewer than {params.min_leaf_points}; nothing to segment"
+        raise SegmentationError(msg)
+    vx = voxel_down(pts, params.voxel_m)
+    v = vx.points
+    above = v[:, 2] >= params.soil_tolerance_m
+    if above.sum() < params.min_leaf_points:
+        msg = f"only {int(above.sum())} voxels above the soil tolerance {params.soil_tolerance_m} m; the cloud holds no plant"
+        raise SegmentationError(msg)
+    stem = track_stem(v[above], params)
+    if params.method == "region_growing":
+        vlab = _labels_region_growing(v, above, stem, params)
+    elif params.method == "stem_cylinder":
+        vlab = _labels_stem_cylinder(v, above, stem, params)
+    else:
+        msg = f"unknown organ segmentation method {params.method!r}; use 'stem_cylinder' or 'region_growing'"
+        raise SegmentationError(msg)
+    vlab, insertions = _order_leaves(v, vlab, stem)
+    labels = vlab[vx.inverse]
+    return OrganSegmentation(
+        labels=labels,
+        stem=stem,
+        insertions_z=tuple(insertions),
+        leaf_count=len(insertions),
+        method=params.method,
+        params={
+            "species": params.species,
+            "voxel_m": params.voxel_m,
+            "surface_tolerance_m": params.surface_tolerance_m,
+            "cluster_radius_m": params.cluster_radius_m,
+            "min_leaf_points": params.min_leaf_points,
+            "region_growing_angle_deg": params.region_growing.angle_deg,
+            "region_growing_curvature": params.region_growing.curvature,
+        },
+    )
+
+
+def _labels_stem_cylinder(v: np.ndarray, above: np.ndarray, stem: Stem, params: OrganParams) -> np.ndarray:
+    """Module doc steps 3-5 on the voxel grid; returns provisional labels (leaves 2.. unordered)."""
+    lab = np.full(len(v), LABEL_SCENE, dtype=np.int64)
+    dist, r = _stem_frame(v, stem)
+    in_stem_z = v[:, 2] <= stem.top_z
+    if params.species == "maize":  # flat soil residue near the ground, away from the stem: scene
+        low = np.flatnonzero(above & (v[:, 2] < params.soil_residue_height_m) & (dist > r + 0.01))
+        if len(low) >= 20:
+            nrm, _ = normals_and_curvature(v[low], 12)
+            above = above.copy()
+            above[low[np.abs(nrm[:, 2]) > 0.9]] = False
+    on_stem = above & in_stem_z & (dist < r + stem.surface_tolerance_m)
+    # leaf bases leave the stem side by side: cluster only beyond a margin around the stem shell and
+    # give the points in the margin back to the leaves afterwards (below)
+    zone = above & (v[:, 2] <= stem.top_z + params.stem_margin_m) & (dist < r + stem.surface_tolerance_m + params.stem_margin_m)
+    if params.species == "sugar_beet":
+        on_stem = above & in_stem_z & (dist < stem.radius_m)
+        zone = above & (dist < params.crown_clear_m) & (v[:, 2] < stem.top_z + params.crown_clear_m)
+    lab[on_stem] = LABEL_STEM
+    rest = above & ~zone
+    if params.species == "sugar_beet":
+        comp = _petiole_components(v, rest, dist, params)
+    else:
+        comp = radius_components(v, params.cluster_radius_m, rest)
+    next_label = LABEL_STEM + 1
+    small: list[np.ndarray] = []
+    for c in np.unique(comp[comp >= 0]):
+        idx = np.flatnonzero(comp == c)
+        if not _leaf_sized(v[idx], params):
+            small.append(idx)
+            continue
+        if float(np.min(dist[idx] - r[idx])) > params.attach_max_m + (params.crown_clear_m if params.species == "sugar_beet" else 0.0):
+            continue  # not attached to this plant's stem: stays scene
+        for part in _split_cluster(v, idx, stem, params):
+            lab[part] = next_label
+            next_label += 1
+    # seed 002 recovery: fragments touching a leaf join it; the others are stem when on the stem, else noise
+    if small:
+        cand = np.concatenate(small)
+        leaf_idx = np.flatnonzero(lab >= 2)
+        sub = np.concatenate([leaf_idx, cand])
+        sub_lab = np.concatenate([lab[leaf_idx], np.full(len(cand), -1)])
+        rec = recover(v[sub], sub_lab, params.cluster_radius_m)[len(leaf_idx):]
+        lab[cand] = np.where(rec >= 2, rec, LABEL_SCENE)
+    if len(np.flatnonzero(zone & ~on_stem)):  # margin points (and beet petiole pieces) go back to the leaves they touch
+        gap = np.flatnonzero(zone & ~on_stem)
+        leaf_idx = np.flatnonzero(lab >= 2)
+        if len(gap) and len(leaf_idx):
+            sub = np.concatenate([leaf_idx, gap])
+            sub_lab = np.concatenate([lab[leaf_idx], np.full(len(gap), -1)])
+            rec = recover(v[sub], sub_lab, params.cluster_radius_m, max_rounds=200)[len(leaf_idx):]
+            lab[gap] = np.where(rec >= 2, rec, LABEL_STEM if params.species == "sugar_beet" else LABEL_SCENE)
+    return lab
+
+
+def _petiole_components(v: np.ndarray, rest: np.ndarray, dist: np.ndarray, params: OrganParams) -> np.ndarray:
+    """Sugar beet: blades of a rosette overlap, but each leaf's petiole crosses the ring just outside
+    the crown on its own. Petiole pieces in that ring anchor one leaf each; every other point goes to
+    the petiole it is geodesically nearest to over the plant surface."""
+    ring = rest & (dist < params.crown_clear_m + params.petiole_ring_m)
+    comp_ring = radius_components(v, params.cluster_radius_m, ring)
+    anchors = [np.flatnonzero(comp_ring == c) for c in np.unique(comp_ring[comp_ring >= 0])]
+    anchors = [a for a in anchors if len(a) >= params.min_petiole_points]
+    out = np.full(len(v), -1, dtype=np.int64)
+    if not anchors:
+        return radius_components(v, params.cluster_radius_m, rest)
+    idx = np.flatnonzero(rest)
+    pos = np.full(len(v), -1, dtype=np.int64)
+    pos[idx] = np.arange(len(idx))
+    lab = geodesic_assign(v[idx], [pos[a] for a in anchors], params.cluster_radius_m)
+    out[idx] = lab
+    # points not connected to any petiole (stray blade fragments): their own Euclidean clusters
+    loose = rest & (out < 0)
+    if loose.any():
+        extra = radius_components(v, params.cluster_radius_m, loose)
+        out[loose] = extra[loose] + len(anchors)
+    return out
+
+
+def _leaf_sized(p: np.ndarray, params: OrganParams) -> bool:
+    if len(p) < params.min_leaf_points:
+        return False
+    ext = np.linalg.norm(p.max(axis=0) - p.min(axis=0))
+    return bool(ext >= params.min_leaf_extent_m)
+
+
+def _split_cluster(v: np.ndarray, idx: np.ndarray, stem: Stem, params: OrganParams) -> list[np.ndarray]:
+    """Split one Euclidean cluster that holds several leaves.
+
+    Leaves touching each other (a leaf and the one two nodes up on the same side of a distichous
+    maize, tips crossing) still start at separate places on the stem. The cluster's points close to
+    the stem fall into separate attachments then; each becomes a seed and every point of the cluster
+    goes to the attachment it is geodesically nearest to over the surface. ``split="region_growing"``
+    instead keeps seed 001/002's region growing (split when >= 2 large regions reach the stem).
+    """
+    if len(idx) < 2 * params.min_leaf_points:
+        return [idx]
+    dist, r = _stem_frame(v[idx], stem)
+    if params.species == "sugar_beet":
+        near_stem = dist < params.crown_clear_m + 0.02
+    else:
+        reach = stem.surface_tolerance_m + params.stem_margin_m + params.attach_reach_m
+        near_stem = (dist < r + reach) & (v[idx, 2] <= stem.top_z + reach)
+    att = radius_components(v[idx], params.cluster_radius_m, near_stem)
+    groups = [np.flatnonzero(att == c) for c in np.unique(att[att >= 0])]
+    groups = [g for g in groups if len(g) >= params.min_attachment_points]
+    if len(groups) < 2:
+        return [idx]
+    if params.split == "geodesic":
+        owner = geodesic_assign(v[idx], groups, 1.5 * params.cluster_radius_m)
+        parts = [idx[owner == k] for k in range(len(groups))]
+        parts = [p for p in parts if len(p) >= params.min_leaf_points]
+        rest = idx[~np.isin(idx, np.concatenate(parts))] if parts else idx
+        if len(parts) < 2:
+            return [idx]
+        if len(rest):
+            parts[0] = np.concatenate([parts[0], rest])
+        return parts
+    reg = region_growing(v[idx], params.region_growing)
+    if reg.max() < 1:
+        return [idx]
+    sizes = np.bincount(reg[reg >= 0])
+    big = [k for k in range(len(sizes)) if sizes[k] >= params.split_min_fraction * len(idx) and near_stem[reg == k].any()]
+    if len(big) < 2:
+        return [idx]
+    keep = np.where(np.isin(reg, big), reg, -1)
+    keep = recover(v[idx], keep, params.cluster_radius_m * 2, max_rounds=200)
+    parts = [idx[keep == k] for k in big]
+    rest = idx[keep < 0]
+    if len(rest):
+        parts[0] = np.concatenate([parts[0], rest])
+    return parts
+
+
+def _labels_region_growing(v: np.ndarray, above: np.ndarray, stem: Stem, params: OrganParams) -> np.ndarray:
+    """seed 002 as published: region growing + Euclidean recovery on the whole plant; the region
+    holding most points on the stem ring is the stem; regions too small to be leaves are recovered."""
+    lab = np.full(len(v), LABEL_SCENE, dtype=np.int64)
+    idx = np.flatnonzero(above)
+    reg = region_growing(v[idx], params.region_growing)
+    dist, r = _stem_frame(v[idx], stem)
+    ring = (dist < r + params.surface_tolerance_m) & (v[idx, 2] <= stem.top_z)
+    if params.species == "maize" and ring.any() and (reg[ring] >= 0).any():
+        stem_reg = np.bincount(reg[ring][reg[ring] >= 0]).argmax()
+        lab[idx[reg == stem_reg]] = LABEL_STEM
+        reg = np.where(reg == stem_reg, -1, reg)
+    nl = LABEL_STEM + 1
+    for k in np.unique(reg[reg >= 0]):
+        sel = idx[reg == k]
+        if _leaf_sized(v[sel], params):
+            lab[sel] = nl
+            nl += 1
+    return lab
+
+
+def _order_leaves(v: np.ndarray, lab: np.ndarray, stem: Stem) -> tuple[np.ndarray, list[float]]:
+    """Renumber leaves bottom-up by insertion height: the z of the leaf voxel nearest the stem axis."""
+    ids = [k for k in np.unique(lab) if k >= 2]
+    ins = []
+    dist, _ = _stem_frame(v, stem)
+    for k in ids:
+        sel = np.flatnonzero(lab == k)
+        ins.append(float(v[sel[np.argmin(dist[sel])], 2]))
+    order = np.argsort(ins, kind="stable")
+    out = lab.copy()
+    for rank, j in enumerate(order):
+        out[lab == ids[j]] = leaf_label(rank + 1)
+    return out, [ins[j] for j in order]
+
+
+def nearest_label_transfer(src_points: np.ndarray, src_labels: np.ndarray, dst_points: np.ndarray) -> np.ndarray:
+    """Labels for ``dst_points`` from their nearest ``src_points`` (coarse-to-fine transfer)."""
+    _, j = cKDTree(src_points).query(dst_points)
+    return src_labels[j]

@@ -1,0 +1,188 @@
+"""``analyze_session``: one session store -> fused cloud -> plants -> organs -> traits -> files.
+
+A pure function of (store path, output directory, parameters): it reads the store, writes
+``traits.csv``, ``leaves.csv``, ``traits.provenance.json``, ``organs.ply`` and ``preview.png`` into the
+output directory and returns a :class:`SessionResult` with a status; it never raises for a bad plant
+or a bad store (the status says why), so a campaign on Dask (issue 9) can map it over stores.
+
+Turntable sessions hold one plant (``metadata["plant_id"]``); row (continuous) sessions are split
+into plants along the row (:mod:`phenorig.analysis.segment.row`), ids from ``metadata["plants"]`` in
+row order.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from phenorig.analysis.errors import AnalysisError
+from phenorig.analysis.segment.row import RowParams, split_row
+from phenorig.analysis.traits.plant import PlantParams, PlantTraits, measure_plant
+from phenorig.analysis.traits.table import write_tables
+from phenorig.store import SessionReader
+from phenorig.store.errors import StoreError
+
+
+@dataclass(frozen=True)
+class AnalyzeParams:
+    plant: PlantParams = field(default_factory=PlantParams)
+    row: RowParams = field(default_factory=RowParams)
+    reconstruct: Any = None  # phenorig.analysis.reconstruct.pipeline.ReconstructParams (None: its defaults)
+    species: str | None = None  # None: from the store's config (sim spec) or metadata, else maize
+    inter_row_m: float = 0.75  # row spacing for the leaf area index (seed 004 §2.2: 0.75 m)
+    preview: bool = True
+
+
+@dataclass
+class SessionResult:
+    store: str
+    out_dir: str
+    session_id: str = ""
+    kind: str = ""
+    status: str = "ok"  # ok | partial: ... | failed: ...
+    plants: list[PlantTraits] = field(default_factory=list)
+    files: dict[str, str] = field(default_factory=dict)
+    timings_s: dict[str, float] = field(default_factory=dict)
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+def _species(reader: Any, metadata: dict[str, Any], params: AnalyzeParams) -> dict[str, str]:
+    """Species per plant id: explicit > sim spec in the store config > metadata ``species`` > maize."""
+    out: dict[str, str] = {}
+    try:
+        for p in reader.config.get("sim", {}).get("plants", []):
+            out[str(p.get("id"))] = str(p.get("species", "maize"))
+    except AttributeError:
+        pass
+    default = params.species or str(metadata.get("species") or "maize")
+    return {"*": default, **({} if params.species else out)}
+
+
+def write_labelled_ply(path: str | Path, points: np.ndarray, labels: np.ndarray, plant_index: np.ndarray | None = None) -> Path:
+    """Binary PLY with x y z, organ colours, ``label`` (0 scene, 1 stem, leaf + 1) and ``plant`` columns."""
+    from phenorig.analysis.preview import label_colors
+
+    n = len(points)
+    plant_index = np.zeros(n, dtype=np.int32) if plant_index is None else plant_index.astype(np.int32)
+    col = (label_colors(labels) * 255).astype(np.uint8) if n else np.zeros((0, 3), np.uint8)
+    rec = np.empty(n, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1"), ("label", "<i4"), ("plant", "<i4")])
+    if n:
+        rec["x"], rec["y"], rec["z"] = points[:, 0], points[:, 1], points[:, 2]
+        rec["red"], rec["green"], rec["blue"] = col[:, 0], col[:, 1], col[:, 2]
+        rec["label"], rec["plant"] = labels, plant_index
+    header = (
+        "ply\nformat binary_little_endian 1.0\ncomment phenorig organ labels: 0 scene, 1 stem/crown, leaf_index + 1\n"
+        f"element vertex {n}\nproperty float x\nproperty float y\nproperty float z\n"
+        "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty int label\nproperty int plant\nend_header\n"
+    )
+    p = Path(path)
+    with p.open("wb") as f:
+        f.write(header.encode("ascii"))
+        f.write(rec.tobytes())
+    return p
+
+
+def write_outputs(out_dir: Path, points: np.ndarray, plants: list[PlantTraits], masks: list[np.ndarray], title: str,
+                  extra_provenance: dict[str, Any], preview: bool = True) -> dict[str, str]:
+    """Tables + labelled PLY + preview for plants measured on ``points`` (``masks`` select each plant's points)."""
+    from phenorig.analysis.preview import render_preview
+
+    files = {k: str(v) for k, v in write_tables(out_dir, plants, extra_provenance).items()}
+    labels = np.zeros(len(points), dtype=np.int64)
+    plant_idx = np.full(len(points), -1, dtype=np.int64)
+    for i, (p, m) in enumerate(zip(plants, masks, strict=True)):
+        if p.labels is not None and m.sum() == len(p.labels):
+            labels[m] = p.labels
+        plant_idx[m] = i
+    files["ply"] = str(write_labelled_ply(out_dir / "organs.ply", points, labels, plant_idx))
+    if preview:
+        files["preview"] = str(render_preview(out_dir / "preview.png", points, labels, title))
+    return files
+
+
+def analyze_session(store_path: str | Path, out_dir: str | Path, params: AnalyzeParams = AnalyzeParams()) -> SessionResult:
+    """Reconstruct, segment and measure one session store; write its files into ``out_dir`` (module doc)."""
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    res = SessionResult(store=str(store_path), out_dir=str(out))
+    try:
+        reader = SessionReader(store_path)
+        metadata = dict(reader.metadata)
+        res.session_id, res.kind = reader.session_id, reader.kind
+        from phenorig.analysis.reconstruct.pipeline import ReconstructParams, reconstruct_session  # the reconstruction stage
+
+        rec = reconstruct_session(store_path, params.reconstruct or ReconstructParams())
+    except (AnalysisError, StoreError, OSError, ValueError) as e:
+        res.status = f"failed: {e.__class__.__name__}: {e}"
+        res.problems.append(res.status)
+        out.mkdir(parents=True, exist_ok=True)
+        write_tables(out, [], {"store": str(store_path), "status": res.status})
+        return res
+    res.timings_s["reconstruct"] = round(time.perf_counter() - t0, 3)
+    points = np.asarray(rec.cloud.points, dtype=np.float64)
+    species = _species(reader, metadata, params)
+    t1 = time.perf_counter()
+    plants: list[PlantTraits] = []
+    masks: list[np.ndarray] = []
+    row = rec.report.get("rig") == "platform" or reader.kind == "continuous"
+    if row:
+        ids = [str(x) for x in metadata.get("plants", [])] or None
+        try:
+            split = split_row(points, ids, params.row)
+        except AnalysisError as e:
+            res.status = f"failed: {e}"
+            res.problems.append(str(e))
+            write_tables(out, [], {"store": str(store_path), "status": res.status})
+            return res
+        res.problems.extend(split.problems)
+        positions = [p.position_m for p in split.plants]
+        for i, rp in enumerate(split.plants):
+            spacing = _local_spacing(positions, i)
+            pp = replace(params.plant, species=species.get(rp.plant_id, species["*"]), ground_area_m2=spacing * params.inter_row_m)
+            pt = measure_plant(points[rp.mask], pp, plant_id=rp.plant_id, session_id=res.session_id)
+            pt.position_m = rp.position_m
+            pt.provenance["position_m"] = {"method": split.method, "source": "seed 003 §2.3 (density clustering + bbox merge)" if split.method == "density_bbox" else "stem feet + geodesic assignment"}
+            plants.append(pt)
+            masks.append(rp.mask)
+    else:
+        pid = str(metadata.get("plant_id", "")) or res.session_id[:8]
+        pp = replace(params.plant, species=species.get(pid, species["*"]))
+        plants.append(measure_plant(points, pp, plant_id=pid, session_id=res.session_id))
+        masks.append(np.ones(len(points), dtype=bool))
+    res.timings_s["traits"] = round(time.perf_counter() - t1, 3)
+    res.plants = plants
+    extra = {
+        "store": str(store_path),
+        "session_id": res.session_id,
+        "kind": res.kind,
+        "reconstruction": {k: rec.report.get(k) for k in ("rig", "camera", "plant_points", "soil_plane", "total_s")},
+        "problems": res.problems,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    title = f"{res.kind} {res.session_id[:8]}: " + ", ".join(f"{p.plant_id} ({p.leaf_count} leaves)" for p in plants[:6])
+    res.files = write_outputs(out, points, plants, masks, title, extra, params.preview)
+    res.timings_s["total"] = round(time.perf_counter() - t0, 3)
+    failed = [p for p in plants if p.status != "ok"]
+    if not plants:
+        res.status = "failed: no plants found"
+    elif failed or res.problems:
+        n_bad = len(failed)
+        res.status = f"partial: {n_bad} of {len(plants)} plants not ok" + (f"; {'; '.join(res.problems)}" if res.problems else "")
+    return res
+
+
+def _local_spacing(positions: list[float], i: int) -> float:
+    """Half the distance to each neighbour along the row (the plant's share of the row length)."""
+    if len(positions) < 2:
+        return 0.13  # seed 004 §2.2 intra-row spacing
+    left = positions[i] - positions[i - 1] if i > 0 else positions[i + 1] - positions[i]
+    right = positions[i + 1] - positions[i] if i + 1 < len(positions) else left
+    return 0.5 * (left + right)

@@ -1,0 +1,186 @@
+"""Whole-canopy traits: breadth (seed 000), max canopy area (seed 002), convex hull volume
+(quickhull, seed 002) and projected area on a 1 mm grid (seed 003 §3.4.3).
+
+All take the levelled plant cloud (metres, z up) with soil points removed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import ConvexHull, QhullError, cKDTree
+
+from phenorig.analysis.errors import TraitError
+
+
+@dataclass(frozen=True)
+class CanopyParams:
+    grid_m: float = 0.001  # seed 003: 0.001 m x 0.001 m cells
+    # a fused depth cloud is sparser than 1 point/mm^2; cells are closed over gaps up to this many
+    # median point spacings so that the grid counts leaf surface, not sample points
+    close_spacings: float = 2.0
+    edge_spacings: float = 0.5  # dilate the closed mask by this many spacings (boundary samples lie inside the true edge)
+
+
+def _hull2d(xy: np.ndarray) -> np.ndarray:
+    try:
+        return xy[ConvexHull(xy).vertices]
+    except (QhullError, ValueError):
+        return xy
+
+
+def _diameter(xy: np.ndarray) -> tuple[float, np.ndarray]:
+    h = _hull2d(xy)
+    if len(h) > 1500:  # a dense round hull (a stem seen from above): every k-th vertex is within microns
+        h = h[:: int(np.ceil(len(h) / 1500))]
+    d = np.linalg.norm(h[:, None, :] - h[None, :, :], axis=2)
+    i, j = np.unravel_index(np.argmax(d), d.shape)
+    direction = h[j] - h[i]
+    n = np.linalg.norm(direction)
+    return float(d[i, j]), (direction / n if n > 0 else np.array([1.0, 0.0]))
+
+
+def canopy_breadth(points: np.ndarray) -> tuple[float, dict]:
+    """seed 000 §2.5.3: distance from the extreme point on one side to the extreme point on the other,
+    taken here as the largest horizontal distance between two canopy points (rotation invariant)."""
+    _need(points, 3, "canopy breadth")
+    d, _ = _diameter(points[:, :2])
+    return d, {"method": "max_horizontal_extent", "source": "seed 000 §2.5.3"}
+
+
+def max_canopy_area(points: np.ndarray) -> tuple[float, dict]:
+    """seed 002 §2.2.4: maximum length x maximum width of the canopy seen from above; the length is
+    the largest horizontal extent, the width the extent perpendicular to it."""
+    _need(points, 3, "max canopy area")
+    xy = points[:, :2]
+    length, direction = _diameter(xy)
+    perp = np.array([-direction[1], direction[0]])
+    w = xy @ perp
+    width = float(w.max() - w.min())
+    return length * width, {"method": "length_x_width", "source": "seed 002 §2.2.4", "length_m": length, "width_m": width}
+
+
+def convex_hull_volume(points: np.ndarray) -> tuple[float, dict]:
+    """seed 002: quickhull (qhull) convex hull of the plant cloud, its volume."""
+    _need(points, 4, "convex hull volume")
+    try:
+        vol = float(ConvexHull(points).volume)
+    except (QhullError, ValueError) as e:
+        msg = f"convex hull of {len(points)} points is degenerate ({e.__class__.__name__}); the plant cloud is flat or too small"
+        raise TraitError(msg) from None
+    return vol, {"method": "quickhull", "source": "seed 002 §2.2.4"}
+
+
+def median_spacing(points: np.ndarray, sample: int = 5000) -> float:
+    """Median nearest-neighbour distance (on a sample), the cloud's resolution."""
+    if len(points) < 2:
+        return 0.0
+    rng = np.random.default_rng(0)
+    sub = points if len(points) <= sample else points[rng.choice(len(points), sample, replace=False)]
+    d, _ = cKDTree(points).query(sub, k=2)
+    return float(np.median(d[:, 1]))
+
+
+def projected_area(points: np.ndarray, params: CanopyParams = CanopyParams()) -> tuple[float, dict]:
+    """seed 003 §3.4.3: drop z, count occupied ``grid_m`` cells.
+
+    A sparse cloud leaves empty cells inside the leaf; seed 003's 1 mm grid assumes at least one point
+    per cell. We close the occupancy mask with a disk of ``close_spacings`` x the xy point spacing and
+    dilate by ``edge_spacings`` spacings (a boundary sample lies on average half a spacing inside the
+    true leaf edge).
+    """
+    _need(points, 3, "projected area")
+    xy = points[:, :2]
+    spacing = median_spacing(np.column_stack([xy, np.zeros(len(xy))]))
+    g = params.grid_m
+    lo = xy.min(axis=0)
+    pad = int(np.ceil((params.close_spacings + params.edge_spacings) * spacing / g)) + 2
+    ij = np.floor((xy - lo) / g).astype(np.int64) + pad
+    shape = ij.max(axis=0) + pad + 1
+    if shape[0] * shape[1] > 4e8:
+        msg = f"projected area grid of {shape[0]}x{shape[1]} cells is too big; is the cloud in metres?"
+        raise TraitError(msg)
+    mask = np.zeros(shape, dtype=bool)
+    mask[ij[:, 0], ij[:, 1]] = True
+    raw = float(mask.sum()) * g * g
+
+    def disk(r_cells: int) -> np.ndarray:
+        yy, xx = np.mgrid[-r_cells : r_cells + 1, -r_cells : r_cells + 1]
+        return xx * xx + yy * yy <= r_cells * r_cells
+
+    rc = int(round(params.close_spacings * spacing / g / 2))
+    if rc >= 1:
+        mask = ndimage.binary_closing(mask, structure=disk(rc))
+    re = int(round(params.edge_spacings * spacing / g))
+    if re >= 1:
+        mask = ndimage.binary_dilation(mask, structure=disk(re))
+    area = float(mask.sum()) * g * g
+    return area, {
+        "method": "grid_occupancy_closed",
+        "source": "seed 003 §3.4.3",
+        "grid_m": g,
+        "point_spacing_m": round(spacing, 6),
+        "close_radius_cells": rc,
+        "edge_dilation_cells": re,
+        "raw_occupancy_m2": raw,
+    }
+
+
+def _need(points: np.ndarray, n: int, what: str) -> None:
+    if len(points) < n:
+        msg = f"{what} needs at least {n} points, got {len(points)}; check the plant segmentation"
+        raise TraitError(msg)
+
+
+def outline_points(outlines: list[np.ndarray]) -> np.ndarray:
+    """All finite chord end points of the leaves' outlines (each (S, 2, 3))."""
+    pts = [o.reshape(-1, 3) for o in outlines if len(o)]
+    if not pts:
+        return np.empty((0, 3))
+    allp = np.vstack(pts)
+    return allp[np.isfinite(allp).all(axis=1)]
+
+
+def projected_area_outlines(
+    outlines: list[np.ndarray], other_points: np.ndarray, params: CanopyParams = CanopyParams(), grid_m: float = 0.0005
+) -> tuple[float, dict]:
+    """Projected area from the leaves' reconstructed outlines (noise-free blade edges, see
+    :func:`phenorig.analysis.traits.leaf.width_profile`): the union of the quads between successive
+    cross-section chords, filled on a ``grid_m`` raster (cv2.fillPoly), plus the occupancy of the
+    remaining organ points (stem, crown) as in :func:`projected_area`. Sensor noise widens a point
+    cloud's silhouette by a few millimetres all round, which on 1-3 cm wide maize blades is 10-20 %
+    of their area; the outline has no such bias."""
+    import cv2
+
+    pts = outline_points(outlines)
+    allxy = np.vstack([pts[:, :2], other_points[:, :2]]) if len(other_points) else pts[:, :2]
+    if len(allxy) < 3:
+        msg = "projected area from outlines needs leaf outlines; no leaves were measured"
+        raise TraitError(msg)
+    lo = allxy.min(axis=0) - 0.01
+    shape = tuple((np.ceil((allxy.max(axis=0) + 0.01 - lo) / grid_m)).astype(int) + 1)
+    mask = np.zeros((shape[1], shape[0]), dtype=np.uint8)
+    for o in outlines:
+        ok = np.isfinite(o).all(axis=(1, 2))
+        e = o[ok]
+        for a, b in zip(e[:-1], e[1:], strict=True):
+            quad = np.array([a[0, :2], a[1, :2], b[1, :2], b[0, :2]])
+            cv2.fillPoly(mask, [np.round((quad - lo) / grid_m).astype(np.int32)], 1)
+    if len(other_points):
+        ij = np.floor((other_points[:, :2] - lo) / grid_m).astype(np.int64)
+        om = np.zeros_like(mask, dtype=bool)
+        om[ij[:, 1], ij[:, 0]] = True
+        spacing = median_spacing(np.column_stack([other_points[:, :2], np.zeros(len(other_points))]))
+        rc = max(int(round(params.close_spacings * spacing / grid_m / 2)), 1)
+        yy, xx = np.mgrid[-rc : rc + 1, -rc : rc + 1]
+        om = ndimage.binary_closing(om, structure=xx * xx + yy * yy <= rc * rc)
+        mask |= om.astype(np.uint8)
+    return float(mask.sum()) * grid_m * grid_m, {"method": "leaf_outline_raster", "grid_m": grid_m, "source": "seed 003 §3.4.3 (projection), outlines from the leaf cross-sections"}
+
+
+def canopy_from_outlines(outlines: list[np.ndarray], other_points: np.ndarray) -> np.ndarray:
+    """The points the outline-based canopy traits use: outline chord ends + the other organ points."""
+    pts = outline_points(outlines)
+    return np.vstack([pts, other_points]) if len(other_points) else pts

@@ -1,0 +1,431 @@
+"""Per-leaf traits: midrib length, max width, one-sided area, inclination and azimuth.
+
+Midrib. seed 002 §2.2.4 defines the base point as the leaf point closest to the main stem and the
+tip as the point farthest from the vertical through the base, then fits a polynomial midrib in the
+vertical plane through both (eq. 9 rotation, "polynomial regression"). That breaks on maize leaves
+that arch over and hang down (the midrib is no function of the horizontal distance), so the default
+here is the geodesic variant the issue allows: geodesic distance from the base on a k-neighbour
+graph orders the points, the centroids of geodesic bins give the midrib polyline, the tip is the
+geodesically farthest point. seed 002's polynomial midrib is kept as ``midrib="polynomial"``.
+
+Width and area. Every leaf point gets developed coordinates: ``s`` (arc length along the midrib)
+and its offset in the leaf's cross-section. Each ``s``-slice's width comes from the spread of the
+lateral coordinate (:func:`_spread_width`: the 4th cumulant of points uniform across a blade,
+-W^4/120, which Gaussian noise leaves alone; or the variance W^2/12 less the noise variance), so
+sensor noise is taken out instead of widening every edge. The chord across gives ``max_width_m`` (margin to margin, as the
+truth measures it); the width along the parabola (cupped or V-folded blades) integrated over ``s``
+gives the one-sided area. seed 004's Poisson reconstruction with density
+trimming is kept as ``area="poisson"``; the reference formulas L x W (seed 001) and 0.75 L x W
+(seed 004 eq. 1) are reported beside it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import open3d as o3d
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra
+from scipy.spatial import cKDTree
+
+from phenorig.analysis.errors import TraitError
+from phenorig.analysis.segment.geometry import voxel_down
+
+
+@dataclass(frozen=True)
+class LeafParams:
+    voxel_m: float = 0.002  # graph/midrib resolution (the leaf cloud is thinned to this first)
+    k: int = 10  # neighbours in the geodesic graph
+    bin_m: float = 0.01  # midrib bin length along the geodesic
+    slice_m: float = 0.005  # width slices along the midrib
+    quantile: float = 0.05  # lateral extent = (q95 - q05) / 0.9
+    min_points: int = 30
+    width_window: int = 7  # running median over this many slices (35 mm) before the max width
+    width_estimator: str = "cumulant"  # or "variance"; see _spread_width (fused clouds have in-plane noise)
+    max_profile_points: int = 12000  # widths are variances: a random subset of a dense leaf measures the same
+    midrib: str = "geodesic"  # or "polynomial" (seed 002)
+    polynomial_degree: int = 3
+    area: str = "strip"  # or "poisson" (seed 004)
+    poisson_depth: int = 9  # seed 004 used 11 on whole rows; a single leaf needs less
+    poisson_density_quantile: float = 0.1  # trim vertices below this density quantile (seed 004 §2.4)
+    poisson_trim_m: float = 0.0015  # ... and vertices farther than this from every leaf point (the watertight closure)
+    inclination_fraction: float = 0.25  # inclination of the midrib chord from base to this fraction of its length
+    petiole: bool = False  # sugar beet: measure the blade only (seed 002 §2.2.4 "leaf blade without petiole")
+    petiole_factor: float = 1.8  # the blade starts where the width exceeds this x the petiole's width
+
+
+@dataclass(frozen=True)
+class Midrib:
+    polyline: np.ndarray  # (M, 3) from base to tip
+    length_m: float
+    method: str
+
+
+@dataclass(frozen=True)
+class LeafTraits:
+    length_m: float
+    max_width_m: float
+    area_m2: float
+    area_lxw_m2: float  # seed 001 relative leaf area L x W
+    area_075lxw_m2: float  # seed 004 eq. 1 LA = 0.75 L W
+    inclination_deg: float
+    azimuth_deg: float
+    insertion_height_m: float
+    base: np.ndarray
+    tip: np.ndarray
+    midrib: np.ndarray
+    outline: np.ndarray  # (S, 2, 3) left/right chord ends per slice, NaN rows for empty slices
+    provenance: dict = field(default_factory=dict)
+
+
+def _graph(points: np.ndarray, k: int) -> coo_matrix:
+    k = min(k, len(points) - 1)
+    d, j = cKDTree(points).query(points, k=k + 1)
+    i = np.repeat(np.arange(len(points)), k)
+    return coo_matrix((d[:, 1:].ravel() + 1e-12, (i, j[:, 1:].ravel())), shape=(len(points), len(points)))
+
+
+def _main_component(points: np.ndarray, k: int) -> np.ndarray:
+    g = _graph(points, k)
+    _, comp = connected_components(g, directed=False)
+    return comp == np.bincount(comp).argmax()
+
+
+def base_point(points: np.ndarray, stem_xy: np.ndarray) -> int:
+    """seed 002: the leaf base is the leaf point closest to the main stem (a vertical through ``stem_xy``)."""
+    return int(np.argmin(np.linalg.norm(points[:, :2] - stem_xy[None, :], axis=1)))
+
+
+def geodesic_midrib(points: np.ndarray, base_idx: int, params: LeafParams) -> Midrib:
+    """Midrib as the polyline of geodesic-bin centroids from the base to the geodesically farthest point."""
+    g = dijkstra(_graph(points, params.k), directed=False, indices=base_idx)
+    ok = np.isfinite(g)
+    g = np.where(ok, g, -1.0)
+    tip_idx = int(np.argmax(g))
+    gmax = g[tip_idx]
+    nb = max(int(np.ceil(gmax / params.bin_m)), 2)
+    bins = np.minimum((g[ok] / gmax * nb).astype(int), nb - 1)
+    pts = points[ok]
+    counts = np.bincount(bins, minlength=nb)
+    sums = np.zeros((nb, 3))
+    np.add.at(sums, bins, pts)
+    cents = sums[counts > 0] / counts[counts > 0, None]
+    if len(cents) >= 5:  # light smoothing; keep the ends where they are
+        sm = cents.copy()
+        sm[1:-1] = (cents[:-2] + cents[1:-1] + cents[2:]) / 3.0
+        cents = sm
+    poly = np.vstack([points[base_idx], cents[1:-1] if len(cents) > 2 else cents, points[tip_idx]])
+    length = float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum())
+    return Midrib(poly, length, "geodesic")
+
+
+def polynomial_midrib(points: np.ndarray, base_idx: int, params: LeafParams) -> Midrib:
+    """seed 002 §2.2.4 eq. 9: tip = farthest from the vertical through the base; rotate about z so the
+    tip lies on +y; fit ``z = poly(y)`` and integrate its arc length from the base to the tip."""
+    base = points[base_idx]
+    rel = points - base
+    horiz = np.linalg.norm(rel[:, :2], axis=1)
+    tip_idx = int(np.argmax(horiz))
+    x, y = rel[tip_idx, 0], rel[tip_idx, 1]
+    alpha = np.arctan2(x, y)  # rotation that puts the tip on +y (eq. 9 written with atan2)
+    c, s = np.cos(alpha), np.sin(alpha)
+    yy = s * rel[:, 0] + c * rel[:, 1]
+    coef = np.polyfit(yy, rel[:, 2], min(params.polynomial_degree, max(len(points) - 1, 1)))
+    ys = np.linspace(0.0, yy[tip_idx], 200)
+    zs = np.polyval(coef, ys)
+    d_dir = np.array([s, c, 0.0])
+    poly = base + ys[:, None] * d_dir + zs[:, None] * np.array([0.0, 0.0, 1.0])
+    poly[0], poly[-1] = base, points[tip_idx]
+    length = float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum())
+    return Midrib(poly, length, "polynomial")
+
+
+def develop(points: np.ndarray, midrib: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Arc length ``s`` along the midrib and the offset vector from the midrib, for every point."""
+    a, b = midrib[:-1], midrib[1:]
+    ab = b - a
+    seg_len = np.linalg.norm(ab, axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+    ab2 = np.maximum(seg_len**2, 1e-18)
+    best_d = np.full(len(points), np.inf)
+    s = np.zeros(len(points))
+    off = np.zeros_like(points)
+    seg = np.zeros(len(points), dtype=int)
+    for i in range(len(ab)):  # segments are few (~50), points many
+        u = np.clip(((points - a[i]) @ ab[i]) / ab2[i], 0.0, 1.0)
+        proj = a[i] + u[:, None] * ab[i]
+        d = np.linalg.norm(points - proj, axis=1)
+        better = d < best_d
+        best_d[better] = d[better]
+        s[better] = cum[i] + u[better] * seg_len[i]
+        off[better] = points[better] - proj[better]
+        seg[better] = i
+    return s, off, seg
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Per-slice cross-sections of a leaf along its midrib."""
+
+    centres: np.ndarray  # (S,) slice centre arc length s
+    widths: np.ndarray  # (S,) developed width along the blade surface
+    chords: np.ndarray  # (S,) width straight across (margin to margin)
+    tilts: np.ndarray  # (S,) mean angle of the blade surface to the horizontal, deg
+    edges: np.ndarray  # (S, 2, 3) chord end points (NaN for empty slices)
+
+
+def width_profile(points: np.ndarray, mid: Midrib, params: LeafParams) -> Profile:
+    """Cross-sections of each ``slice_m`` slice along the midrib (see :class:`Profile`).
+
+    Widths come from the spread of the points, ``W = sqrt(12 (var - noise var))`` (points uniform
+    across a blade of width W), the noise variance being the scatter about a parabola fitted to the
+    cross-section; the developed width measures the lateral coordinate along that parabola, the chord
+    straight across. The tilt averages the parabola's surface normal across the blade, so a V-folded
+    blade counts both halves as the truth's per-triangle normals do. Tiny slices use the quantile range.
+    """
+    s, off, seg = develop(points, mid.polyline)
+    tang = np.diff(mid.polyline, axis=0)
+    tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-12)
+    n_sl = max(int(np.ceil(mid.length_m / params.slice_m)), 1)
+    bounds = np.linspace(0.0, mid.length_m, n_sl + 1)
+    idx = np.clip(np.searchsorted(bounds, s, side="right") - 1, 0, n_sl - 1)
+    widths, chords, tilts = np.zeros(n_sl), np.zeros(n_sl), np.full(n_sl, np.nan)
+    edges = np.full((n_sl, 2, 3), np.nan)
+    q = params.quantile
+    for k in np.unique(idx):
+        sel = idx == k
+        if sel.sum() < 4:
+            continue
+        t_dir = tang[np.bincount(seg[sel]).argmax()]
+        o = off[sel] - np.outer(off[sel] @ t_dir, t_dir)  # offsets in the cross-section plane
+        _, _, vt = np.linalg.svd(o - o.mean(axis=0), full_matrices=False)
+        ref = np.cross(t_dir, [0.0, 0.0, 1.0])  # SVD signs are arbitrary: keep "left" on one side
+        if np.linalg.norm(ref) < 1e-6:
+            ref = np.array([1.0, 0.0, 0.0])
+        if vt[0] @ ref < 0:
+            vt = -vt
+        lat, nor = o @ vt[0], o @ vt[1]
+        c2 = np.zeros(3)
+        if sel.sum() >= 12:
+            # developed lateral coordinate: arc length along the cross-section parabola (cupped blades)
+            c2 = np.polyfit(lat, nor, 2)
+            tt = np.linspace(lat.min(), lat.max(), 33)
+            arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(tt), np.diff(np.polyval(c2, tt))))])
+            a = np.interp(lat, tt, arc)
+            noise_var = float(np.var(nor - np.polyval(c2, lat)))
+            widths[k] = _spread_width(a, noise_var, params.width_estimator)
+            chords[k] = _spread_width(lat, noise_var, params.width_estimator)
+        else:
+            lo, hi = np.quantile(lat, [q, 1.0 - q])
+            widths[k] = chords[k] = float(hi - lo) / (1.0 - 2.0 * q)
+        lm = float(lat.mean())
+        xs = lm + np.linspace(-0.5, 0.5, 9) * chords[k]
+        across = vt[0][None, :] + (2 * c2[0] * xs + c2[1])[:, None] * vt[1][None, :]
+        nrm = np.cross(t_dir[None, :], across)
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+        tilts[k] = float(np.degrees(np.arccos(np.clip(np.abs(nrm[:, 2]), 0.0, 1.0))).mean())
+        centre = points[sel].mean(axis=0) + (lm - lat.mean()) * vt[0]
+        edges[k, 0] = centre - 0.5 * chords[k] * vt[0]
+        edges[k, 1] = centre + 0.5 * chords[k] * vt[0]
+    return Profile(0.5 * (bounds[:-1] + bounds[1:]), widths, chords, tilts, edges)
+
+
+def _spread_width(x: np.ndarray, noise_var: float, estimator: str) -> float:
+    """Width W of a uniform distribution blurred by noise, from the points' spread.
+
+    ``variance``: var = W^2 / 12 + noise var, with the noise variance measured normal to the blade.
+    ``cumulant``: the 4th cumulant of a uniform distribution is -W^4 / 120 and Gaussian noise adds
+    none, so W = (-120 k4)^(1/4) whatever the (unknown, in-plane) noise; noisier with few points, so
+    it falls back to the variance estimate when k4 is not negative.
+    """
+    xc = x - x.mean()
+    m2 = float(np.mean(xc**2))
+    if estimator == "cumulant" and len(x) >= 30:
+        k4 = float(np.mean(xc**4)) - 3.0 * m2 * m2
+        if k4 < 0:
+            return float((-120.0 * k4) ** 0.25)
+    return float(np.sqrt(max(12.0 * (m2 - noise_var), 0.0)))
+
+
+def blade_start(chords: np.ndarray, factor: float) -> int:
+    """Index of the first slice of the blade: the petiole is the narrow start of the leaf (its width the
+    median over the first fifth of the slices); the blade begins where the width first exceeds
+    ``factor`` x that and a quarter of the leaf's largest width, for two slices in a row."""
+    n = len(chords)
+    if n < 6:
+        return 0
+    head = chords[: max(n // 5, 2)]
+    head = head[head > 0]
+    pw = float(np.median(head)) if len(head) else 0.0
+    thr = max(factor * pw, 0.25 * float(chords.max()))
+    above = chords > thr
+    for k in range(n - 1):
+        if above[k] and above[k + 1]:
+            return k
+    return 0
+
+
+def _smooth_max(w: np.ndarray, window: int = 3) -> float:
+    """Maximum of the running median (``window`` slices) of a width profile: the maximum of the raw,
+    noisy per-slice estimates is biased upward."""
+    h = window // 2
+    if len(w) >= window and h > 0:
+        pad = np.concatenate([np.full(h, w[0]), w, np.full(h, w[-1])])
+        w = np.median(np.stack([pad[i : i + len(w)] for i in range(window)]), axis=0)
+    return float(w.max()) if len(w) else 0.0
+
+
+def poisson_area(points: np.ndarray, params: LeafParams) -> float:
+    """seed 004 §2.4: Poisson reconstruction (octree ``poisson_depth``) of the leaf, vertices of the lowest
+    ``poisson_density_quantile`` densities trimmed, area = sum of triangle areas (one-sided)."""
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=params.k * 2))
+    pc.orient_normals_consistent_tangent_plane(params.k)
+    mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pc, depth=params.poisson_depth)
+    dens = np.asarray(dens)
+    mesh.remove_vertices_by_mask(dens < np.quantile(dens, params.poisson_density_quantile))
+    # also drop surface far from the points (the watertight closure seed 004 trims)
+    v = np.asarray(mesh.vertices)
+    if len(v):
+        d, _ = cKDTree(points).query(v)
+        mesh.remove_vertices_by_mask(d > params.poisson_trim_m)
+    return float(mesh.get_surface_area())
+
+
+def extend_to_stem(mid: Midrib, stem_xy: np.ndarray, stem_radius_m: float, lookahead_m: float = 0.015) -> tuple[Midrib, float]:
+    """Prolong the midrib backwards from its base to the stem surface.
+
+    The segmentation gives the stem every point on its surface, and with it the first millimetres of
+    each leaf that hug the stem (most for the youngest leaves leaving the whorl). The leaf's midrib
+    is continued along its initial direction until it meets the stem cylinder (radius at the base);
+    returns the new midrib and the added length.
+    """
+    poly = mid.polyline
+    base = poly[0]
+    rel0 = base[:2] - stem_xy
+    if np.linalg.norm(rel0) <= stem_radius_m + 1e-3 or len(poly) < 2:
+        return mid, 0.0
+    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+    j = int(np.clip(np.searchsorted(np.cumsum(seg), lookahead_m), 0, len(poly) - 2)) + 1
+    back = base - poly[j]
+    back /= max(np.linalg.norm(back), 1e-12)
+    # |rel0 + lam * back_xy| = r  ->  a lam^2 + b lam + c = 0
+    bxy = back[:2]
+    a, b, c = bxy @ bxy, 2 * rel0 @ bxy, rel0 @ rel0 - stem_radius_m**2
+    disc = b * b - 4 * a * c
+    if a < 1e-9 or disc < 0:
+        lam = float(np.linalg.norm(rel0) - stem_radius_m)  # the direction misses the stem: go radially
+        new_base = np.array([*(stem_xy + rel0 / np.linalg.norm(rel0) * stem_radius_m), base[2]])
+    else:
+        lam = float((-b - np.sqrt(disc)) / (2 * a))
+        if lam <= 0 or lam > 0.08:
+            return mid, 0.0
+        new_base = base + lam * back
+        new_base[2] = max(new_base[2], 0.0)
+    poly2 = np.vstack([new_base, poly])
+    ext = float(np.linalg.norm(new_base - base))
+    return Midrib(poly2, mid.length_m + ext, mid.method + "+stem_extension"), ext
+
+
+def leaf_traits(
+    points: np.ndarray, stem_xy: np.ndarray, params: LeafParams = LeafParams(), stem_radius_m: float | None = None
+) -> LeafTraits:
+    """All per-leaf traits of one leaf cloud (metres, levelled z-up). With ``stem_radius_m`` the midrib
+    is prolonged to the stem surface (:func:`extend_to_stem`) and the missing strip's area added."""
+    if len(points) < params.min_points:
+        msg = f"leaf has {len(points)} points, fewer than {params.min_points}; it is too small to measure"
+        raise TraitError(msg)
+    thin = voxel_down(points, params.voxel_m).points
+    if len(thin) < 8:
+        msg = f"leaf has only {len(thin)} cells of {params.voxel_m} m; it is too small to measure"
+        raise TraitError(msg)
+    thin = thin[_main_component(thin, params.k)]
+    b = base_point(thin, np.asarray(stem_xy, dtype=np.float64))
+    if params.midrib == "polynomial":
+        mid = polynomial_midrib(thin, b, params)
+    elif params.midrib == "geodesic":
+        mid = geodesic_midrib(thin, b, params)
+    else:
+        msg = f"unknown midrib method {params.midrib!r}; use 'geodesic' or 'polynomial'"
+        raise TraitError(msg)
+    prof_pts = points
+    if len(points) > params.max_profile_points:
+        prof_pts = points[np.random.default_rng(0).choice(len(points), params.max_profile_points, replace=False)]
+    prof = width_profile(prof_pts, mid, params)
+    centres, widths, chords, tilts = prof.centres, prof.widths, prof.chords, prof.tilts
+    width = _smooth_max(chords, params.width_window)
+    ext = 0.0
+    if stem_radius_m is not None:
+        mid, ext = extend_to_stem(mid, np.asarray(stem_xy, dtype=np.float64), stem_radius_m)
+    blade_from = 0.0
+    full_edges = prof.edges  # the petiole too: it is part of the plant's silhouette and hull
+    if params.petiole:
+        j = blade_start(chords, params.petiole_factor)
+        blade_from = float(centres[j] - 0.5 * (centres[1] - centres[0] if len(centres) > 1 else params.slice_m))
+        keep = np.arange(len(centres)) >= j
+        centres, widths, chords, tilts = centres[keep], widths[keep], chords[keep], tilts[keep]
+        prof = Profile(centres, widths, chords, tilts, prof.edges[keep])
+        width = _smooth_max(chords, params.width_window)
+        mid = Midrib(mid.polyline, mid.length_m - blade_from, mid.method + "+blade_only")
+        # the blade midrib starts at the petiole junction
+        seg_l = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(mid.polyline, axis=0), axis=1))])
+        start = np.interp(blade_from, seg_l, np.arange(len(seg_l)))
+        i0 = int(np.floor(start))
+        p0 = mid.polyline[i0] + (start - i0) * (mid.polyline[min(i0 + 1, len(mid.polyline) - 1)] - mid.polyline[i0])
+        mid = Midrib(np.vstack([p0, mid.polyline[i0 + 1 :]]), mid.length_m, mid.method)
+    if params.area == "strip":
+        first = widths[widths > 0][:2].mean() if (widths > 0).any() else 0.0
+        area = float(np.sum(widths) * (centres[1] - centres[0] if len(centres) > 1 else params.slice_m)) + ext * first
+    elif params.area == "poisson":
+        area = poisson_area(thin, params)
+    else:
+        msg = f"unknown leaf area method {params.area!r}; use 'strip' or 'poisson'"
+        raise TraitError(msg)
+    base, tip = mid.polyline[0], mid.polyline[-1]
+    ok_t = np.isfinite(tilts) & (widths > 0)
+    incl = float(np.sum(tilts[ok_t] * widths[ok_t]) / np.sum(widths[ok_t])) if ok_t.any() else float("nan")
+    _, azim = inclination_azimuth(mid.polyline, params.inclination_fraction)
+    return LeafTraits(
+        length_m=mid.length_m,
+        max_width_m=width,
+        area_m2=area,
+        area_lxw_m2=mid.length_m * width,
+        area_075lxw_m2=0.75 * mid.length_m * width,
+        inclination_deg=incl,
+        azimuth_deg=azim,
+        insertion_height_m=float(base[2]),
+        base=base,
+        tip=tip,
+        midrib=mid.polyline,
+        outline=np.vstack([full_edges, np.repeat(tip[None, None, :], 2, axis=1)]),
+        provenance={
+            "length_m": {"method": f"midrib_{mid.method}", "source": "seed 002 §2.2.4", "voxel_m": params.voxel_m, "k": params.k, "bin_m": params.bin_m},
+            "max_width_m": {"method": "max_slice_width_quantile", "slice_m": params.slice_m, "quantile": params.quantile},
+            "area_m2": (
+                {"method": "strip_integral", "slice_m": params.slice_m}
+                if params.area == "strip"
+                else {"method": "poisson_trimmed", "source": "seed 004 §2.4", "depth": params.poisson_depth, "density_quantile": params.poisson_density_quantile, "trim_m": params.poisson_trim_m}
+            ),
+            "area_lxw_m2": {"method": "L_x_W", "source": "seed 001"},
+            "area_075lxw_m2": {"method": "0.75_L_x_W", "source": "seed 004 eq. 1"},
+            "inclination_deg": {"method": "area_weighted_slice_plane_tilt", "slice_m": params.slice_m},
+            "azimuth_deg": {"method": "base_to_tip_bearing"},
+        },
+    )
+
+
+def inclination_azimuth(midrib: np.ndarray, fraction: float) -> tuple[float, float]:
+    """Inclination: angle above the horizontal of the midrib chord from the base to ``fraction`` of the
+    midrib length; azimuth: bearing of the base-to-tip vector, degrees counter-clockwise from +x in [0, 360)."""
+    seg = np.linalg.norm(np.diff(midrib, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    target = fraction * cum[-1]
+    i = int(np.clip(np.searchsorted(cum, target), 1, len(midrib) - 1))
+    u = (target - cum[i - 1]) / max(seg[i - 1], 1e-12)
+    p = midrib[i - 1] + u * (midrib[i] - midrib[i - 1])
+    v = p - midrib[0]
+    incl = float(np.degrees(np.arctan2(v[2], np.linalg.norm(v[:2]))))
+    d = midrib[-1] - midrib[0]
+    azim = float(np.degrees(np.arctan2(d[1], d[0])) % 360.0)
+    return incl, azim

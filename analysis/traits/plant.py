@@ -1,0 +1,215 @@
+"""``measure_plant``: organ segmentation + every trait of one plant, with provenance and a status.
+
+Input is one plant's cloud in the plant frame (metres, z up, soil at z = 0), as
+``phenorig.analysis.reconstruct.pipeline.reconstruct_session`` returns it or as ``phenorig traits``
+reads it from a file. Nothing here raises for a bad plant: the result's ``status`` says what failed
+(``ok``; ``partial: ...`` when some traits could not be measured; ``failed: ...`` when none could),
+so a batch keeps going (issue 8 "Bad input").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from phenorig.analysis.errors import AnalysisError
+from phenorig.analysis.segment.organs import LABEL_SCENE, LABEL_STEM, OrganParams, OrganSegmentation, leaf_label, segment_organs
+from phenorig.analysis.traits.canopy import (
+    CanopyParams,
+    canopy_breadth,
+    canopy_from_outlines,
+    convex_hull_volume,
+    max_canopy_area,
+    projected_area,
+    projected_area_outlines,
+)
+from phenorig.analysis.traits.height import HeightParams, height_sphere, height_zrange, plant_height
+from phenorig.analysis.traits.leaf import LeafParams, LeafTraits, leaf_traits
+from phenorig.analysis.traits.stem import StemParams, stem_diameter, stem_height
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Every stage's parameters (papers' defaults); ``species`` is copied into the organ stage."""
+
+    species: str = "maize"
+    soil_tolerance_m: float = 0.003
+    organs: OrganParams = field(default_factory=OrganParams)
+    height: HeightParams = field(default_factory=HeightParams)
+    stem: StemParams = field(default_factory=StemParams)
+    canopy: CanopyParams = field(default_factory=CanopyParams)
+    leaf: LeafParams = field(default_factory=LeafParams)
+    min_points: int = 200
+    ground_area_m2: float | None = None  # rows: plant spacing x row spacing, for the leaf area index
+
+
+@dataclass
+class PlantTraits:
+    """One plant's ``traits.csv`` row (ARCHITECTURE.md names) plus extras, leaves and labels."""
+
+    plant_id: str = ""
+    session_id: str = ""
+    status: str = "ok"
+    height_m: float = float("nan")
+    stem_diameter_m: float = float("nan")
+    stem_height_m: float = float("nan")
+    canopy_breadth_m: float = float("nan")
+    max_canopy_area_m2: float = float("nan")
+    convex_hull_volume_m3: float = float("nan")
+    projected_area_m2: float = float("nan")
+    leaf_count: int = 0
+    total_leaf_area_m2: float = float("nan")
+    mean_leaf_inclination_deg: float = float("nan")
+    # extras (documented in docs/traits.md)
+    height_zrange_m: float = float("nan")
+    height_sphere_m: float = float("nan")
+    total_leaf_area_lxw_m2: float = float("nan")
+    total_leaf_area_075lxw_m2: float = float("nan")
+    leaf_area_index: float = float("nan")
+    position_m: float = float("nan")
+    n_points: int = 0
+    leaves: list[LeafTraits] = field(default_factory=list)
+    labels: np.ndarray | None = None  # per input point organ label (0 scene, 1 stem, leaf + 1)
+    segmentation: OrganSegmentation | None = None
+    provenance: dict[str, Any] = field(default_factory=dict)
+    problems: list[str] = field(default_factory=list)
+
+
+def _canopy(out: PlantTraits, plant_pts: np.ndarray, stem_pts: np.ndarray, params: PlantParams, prov: dict[str, Any], attempt: Any) -> None:
+    """Canopy traits. With measured leaves they use the leaves' outlines (noise-free blade edges) plus
+    the stem points — the primary values; the point-cloud variants of the seeds are kept in the
+    provenance as ``alternatives``. Without leaves the point-cloud variants are the values."""
+    point_based = {
+        "canopy_breadth_m": lambda p: canopy_breadth(p),
+        "max_canopy_area_m2": lambda p: max_canopy_area(p),
+        "convex_hull_volume_m3": lambda p: convex_hull_volume(p),
+    }
+    alt: dict[str, Any] = {}
+    for name, fn in (*point_based.items(), ("projected_area_m2", lambda p: projected_area(p, params.canopy))):
+        r = attempt(name, lambda fn=fn: fn(plant_pts))
+        if r is not None:
+            setattr(out, name, r[0])
+            prov[name] = r[1]
+            alt[name] = {"value": r[0], **r[1]}
+    if not out.leaves:
+        return
+    outlines = [lt.outline for lt in out.leaves]
+    seg = out.segmentation
+    if seg is not None and params.species == "maize" and len(seg.stem.slabs) > 1:
+        # the stem as its fitted rings (noise-free), like the leaves as their outlines
+        sl = seg.stem.slabs
+        ang = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+        rings = np.concatenate([np.c_[c[1] + c[3] * np.cos(ang), c[2] + c[3] * np.sin(ang), np.full(24, c[0])] for c in sl])
+        model_pts = canopy_from_outlines(outlines, rings)
+    else:
+        model_pts = canopy_from_outlines(outlines, stem_pts)
+    for name, fn in point_based.items():
+        r = attempt(name, lambda fn=fn: fn(model_pts))
+        if r is not None:
+            setattr(out, name, r[0])
+            prov[name] = {**r[1], "points": "leaf outlines + stem", "alternatives": {"point_cloud": alt.get(name)}}
+    r = attempt("projected_area_m2", lambda: projected_area_outlines(outlines, stem_pts, params.canopy))
+    if r is not None:
+        out.projected_area_m2 = r[0]
+        prov["projected_area_m2"] = {**r[1], "alternatives": {"grid_occupancy_1mm": alt.get("projected_area_m2")}}
+
+
+def _radius_at(seg: OrganSegmentation, leaf_index: int) -> float | None:
+    """Stem radius at the leaf's insertion (maize); sugar beet leaves start at the crown."""
+    if seg.params.get("species") != "maize":
+        return None
+    sl = seg.stem.slabs
+    return float(np.interp(seg.insertions_z[leaf_index - 1], sl[:, 0], sl[:, 3]))
+
+
+def _as_points(cloud: Any) -> np.ndarray:
+    if hasattr(cloud, "points"):
+        return np.asarray(cloud.points, dtype=np.float64)
+    return np.asarray(cloud, dtype=np.float64).reshape(-1, 3)
+
+
+def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str = "", session_id: str = "") -> PlantTraits:
+    """Segment ``cloud`` (numpy (N, 3) or an open3d PointCloud) into organs and measure every trait."""
+    pts = _as_points(cloud)
+    out = PlantTraits(plant_id=plant_id, session_id=session_id, n_points=len(pts))
+    pts_ok = pts[np.isfinite(pts).all(axis=1)]
+    if len(pts_ok) < params.min_points:
+        out.status = f"failed: cloud has {len(pts_ok)} finite points, fewer than {params.min_points}"
+        out.labels = np.zeros(len(pts), dtype=np.int64)
+        return out
+    if pts_ok[:, 2].max() <= params.soil_tolerance_m:
+        out.status = "failed: no points above the soil plane; the cloud holds no plant (check --up and --units)"
+        out.labels = np.zeros(len(pts), dtype=np.int64)
+        return out
+    organ_params = params.organs
+    if organ_params.species != params.species or organ_params.soil_tolerance_m != params.soil_tolerance_m:
+        organ_params = replace(organ_params, species=params.species, soil_tolerance_m=params.soil_tolerance_m)
+    prov: dict[str, Any] = {}
+    labels = np.zeros(len(pts), dtype=np.int64)
+    finite = np.isfinite(pts).all(axis=1)
+    seg: OrganSegmentation | None = None
+    try:
+        seg = segment_organs(pts_ok, organ_params)
+        labels[finite] = seg.labels
+        prov["segmentation"] = {"method": seg.method, "source": "seeds 001/002 region growing; stem ring tracking", **seg.params}
+    except AnalysisError as e:
+        out.problems.append(f"segmentation: {e}")
+    out.labels, out.segmentation = labels, seg
+    plant_pts = pts[(labels != LABEL_SCENE)] if seg is not None else pts_ok[pts_ok[:, 2] > params.soil_tolerance_m]
+
+    def attempt(name: str, fn: Any) -> Any:
+        try:
+            return fn()
+        except (AnalysisError, ValueError, np.linalg.LinAlgError) as e:
+            out.problems.append(f"{name}: {e}")
+            return None
+
+    out.height_m = attempt("height_m", lambda: plant_height(plant_pts, params.height)) or out.height_m
+    prov["height_m"] = {"method": params.height.method, "source": {"soil_plane": "seed 003", "zrange": "seed 001 eq. 3", "sphere": "seed 000 eq. 16"}[params.height.method], "top_quantile": params.height.top_quantile}
+    out.height_zrange_m = attempt("height_zrange_m", lambda: height_zrange(plant_pts, params.height)) or out.height_zrange_m
+    prov["height_zrange_m"] = {"method": "zrange", "source": "seed 001 eq. 3 / seed 002 eq. 7"}
+    out.height_sphere_m = attempt("height_sphere_m", lambda: height_sphere(plant_pts, params.height)) or out.height_sphere_m
+    prov["height_sphere_m"] = {"method": "sphere", "source": "seed 000 §2.5.1 eq. 16"}
+
+    if seg is not None:
+        stem_pts = pts[labels == LABEL_STEM]
+        centre = seg.stem.centre_xy
+        leaf_params = replace(params.leaf, petiole=params.species == "sugar_beet") if params.leaf.petiole != (params.species == "sugar_beet") else params.leaf
+        for i in range(1, seg.leaf_count + 1):
+            lt = attempt(f"leaf {i}", lambda i=i: leaf_traits(pts[labels == leaf_label(i)], centre, leaf_params, _radius_at(seg, i)))
+            if lt is not None:
+                out.leaves.append(lt)
+        if params.species == "maize":
+            # nodes: the leaves' bases prolonged to the stem surface (extend_to_stem), else the segmentation's
+            nodes = [lt.insertion_height_m for lt in out.leaves] if len(out.leaves) == seg.leaf_count else list(seg.insertions_z)
+            r = attempt("stem_diameter_m", lambda: stem_diameter(stem_pts, nodes, params.stem))
+            if r is not None:
+                out.stem_diameter_m, prov["stem_diameter_m"] = r
+            r = attempt("stem_height_m", lambda: stem_height(stem_pts, params.stem))
+            if r is not None:
+                out.stem_height_m, prov["stem_height_m"] = r
+        out.leaf_count = seg.leaf_count
+        if out.leaves:
+            out.total_leaf_area_m2 = float(sum(lt.area_m2 for lt in out.leaves))
+            out.total_leaf_area_lxw_m2 = float(sum(lt.area_lxw_m2 for lt in out.leaves))
+            out.total_leaf_area_075lxw_m2 = float(sum(lt.area_075lxw_m2 for lt in out.leaves))
+            # area-weighted, as the truth (docs/sim.md) and as a canopy's light interception sees it
+            a = np.array([lt.area_m2 for lt in out.leaves])
+            inc = np.array([lt.inclination_deg for lt in out.leaves])
+            ok = np.isfinite(inc) & (a > 0)
+            out.mean_leaf_inclination_deg = float(np.sum(a[ok] * inc[ok]) / np.sum(a[ok])) if ok.any() else float("nan")
+            prov["leaves"] = out.leaves[0].provenance
+            prov["total_leaf_area_m2"] = {"method": "sum_of_leaf_areas", "leaf_area": out.leaves[0].provenance["area_m2"]}
+            if params.ground_area_m2:
+                out.leaf_area_index = out.total_leaf_area_m2 / params.ground_area_m2
+                prov["leaf_area_index"] = {"method": "total_leaf_area / ground_area", "ground_area_m2": params.ground_area_m2, "source": "seed 000 §5 (LAI definition)"}
+        else:
+            out.problems.append("no leaves found")
+    _canopy(out, plant_pts, pts[labels == LABEL_STEM] if seg is not None else np.empty((0, 3)), params, prov, attempt)
+    out.provenance = prov
+    if out.problems:
+        measured = np.isfinite(out.height_m)
+        out.status = ("partial: " if measured else "failed: ") + "; ".join(out.problems)
+    return out

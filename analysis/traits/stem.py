@@ -1,0 +1,214 @@
+"""Stem diameter (cylinder fit, seed 000 §2.5.2) and stem height (RANSAC line, seed 001).
+
+The cylinder is fitted on the 3rd internode counted bottom-up (seed 000: "the diameter of the
+third internode ... was used"); internodes come from the leaf insertion heights found by the
+organ segmentation. The fit is a least-squares minimisation of eq. 17's point-to-axis distance
+minus the radius, started from a RANSAC circle on a slab perpendicular to the axis, with a
+soft-L1 loss because seed 000 §4 blames its error on "interference of the point cloud data at the
+edge of the maize stem" (leaf sheaths and stray points).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from phenorig.analysis.errors import TraitError
+from phenorig.analysis.segment.geometry import ransac_line
+
+
+@dataclass(frozen=True)
+class StemParams:
+    internode: int = 3  # seed 000: the 3rd internode counted from the bottom
+    trim_fraction: float = 0.2  # keep the middle of the internode, away from the nodes' sheaths
+    ransac_iterations: int = 300
+    ransac_tolerance_m: float = 0.0015
+    min_points: int = 20
+    line_threshold_m: float = 0.01  # seed 001 RANSAC line inlier distance
+    max_fit_points: int = 1500
+    max_lean_deg: float = 30.0
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    point: np.ndarray  # a point on the axis
+    axis: np.ndarray  # unit direction
+    radius_m: float
+    inliers: int
+
+    @property
+    def diameter_m(self) -> float:
+        return 2.0 * self.radius_m
+
+
+def _axis_distance(points: np.ndarray, q0: np.ndarray, a0: np.ndarray) -> np.ndarray:
+    # seed 000 eq. 17: d = sqrt(||q0 - p||^2 - (a0 . (q0 - p))^2)
+    rel = q0 - points
+    along = rel @ a0
+    return np.sqrt(np.maximum((rel * rel).sum(axis=1) - along * along, 0.0))
+
+
+def _circle3(p: np.ndarray) -> tuple[np.ndarray, float] | None:
+    a, b, c = p
+    ab, ac = b - a, c - a
+    cross = ab[0] * ac[1] - ab[1] * ac[0]
+    if abs(cross) < 1e-12:
+        return None
+    d = 2 * cross
+    ab2, ac2 = ab @ ab, ac @ ac
+    ux = (ac[1] * ab2 - ab[1] * ac2) / d
+    uy = (ab[0] * ac2 - ac[0] * ab2) / d
+    centre = a + np.array([ux, uy])
+    return centre, float(np.hypot(ux, uy))
+
+
+def fit_cylinder(points: np.ndarray, params: StemParams = StemParams(), axis_hint: np.ndarray | None = None) -> Cylinder:
+    """Cylinder through ``points`` (seed 000 eq. 17): RANSAC circle initialisation, then least squares."""
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) < params.min_points:
+        msg = f"stem cylinder fit needs at least {params.min_points} stem points, got {len(pts)}"
+        raise TraitError(msg)
+    if len(pts) > params.max_fit_points:  # seven parameters: a few thousand points determine them
+        pts = pts[np.random.default_rng(0).choice(len(pts), params.max_fit_points, replace=False)]
+    centre = pts.mean(axis=0)
+    if axis_hint is None:
+        _, _, vt = np.linalg.svd(pts - centre, full_matrices=False)
+        axis_hint = vt[0]
+    a0 = np.asarray(axis_hint, dtype=np.float64)
+    a0 = a0 / np.linalg.norm(a0)
+    if a0[2] < 0:
+        a0 = -a0
+    # orthonormal frame with a0 as third axis: project to the cross-section plane
+    u = np.cross(a0, [1.0, 0, 0] if abs(a0[0]) < 0.9 else [0, 1.0, 0])
+    u /= np.linalg.norm(u)
+    v = np.cross(a0, u)
+    uv = np.stack([(pts - centre) @ u, (pts - centre) @ v], axis=1)
+    rng = np.random.default_rng(0)
+    best_c, best_r, best_n = np.median(uv, axis=0), float(np.median(np.linalg.norm(uv - np.median(uv, 0), axis=1))), -1
+    for _ in range(params.ransac_iterations):
+        fit = _circle3(uv[rng.choice(len(uv), 3, replace=False)])
+        if fit is None:
+            continue
+        c, r = fit
+        if r > 0.05:  # no maize/beet stem is 10 cm thick
+            continue
+        n = int((np.abs(np.linalg.norm(uv - c, axis=1) - r) < params.ransac_tolerance_m).sum())
+        if n > best_n:
+            best_c, best_r, best_n = c, r, n
+    q0 = centre + best_c[0] * u + best_c[1] * v
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        axis = x[3:6] / np.linalg.norm(x[3:6])
+        return _axis_distance(pts, x[:3], axis) - x[6]
+
+    x0 = np.concatenate([q0, a0, [best_r]])
+    sol = least_squares(residual, x0, loss="soft_l1", f_scale=params.ransac_tolerance_m)
+    axis = sol.x[3:6] / np.linalg.norm(sol.x[3:6])
+    r = abs(float(sol.x[6]))
+    # the LSQ may wander off with a bad start; fall back to the RANSAC circle then
+    if not np.isfinite(r) or r > 0.05 or abs(axis @ a0) < 0.8:
+        axis, r, sol_pt = a0, best_r, q0
+    else:
+        sol_pt = sol.x[:3]
+    # trimmed refit: leaf sheaths and stray points sit outside the stem surface; drop residuals beyond
+    # 2.5 sigma (MAD) and fit again with a plain least-squares loss on the stem surface alone
+    for _ in range(2):
+        res = _axis_distance(pts, sol_pt, axis) - r
+        sigma = 1.4826 * float(np.median(np.abs(res - np.median(res))))
+        keep = np.abs(res - np.median(res)) < max(2.5 * sigma, 2e-4)
+        if keep.sum() < params.min_points:
+            break
+        sub = pts[keep]
+        sol2 = least_squares(lambda x, sub=sub: _axis_distance(sub, x[:3], x[3:6] / np.linalg.norm(x[3:6])) - x[6],
+                             np.concatenate([sol_pt, axis, [r]]))
+        ax2 = sol2.x[3:6] / np.linalg.norm(sol2.x[3:6])
+        r2 = abs(float(sol2.x[6]))
+        if not np.isfinite(r2) or r2 > 0.05 or abs(ax2 @ a0) < 0.8:
+            break
+        sol_pt, axis, r = sol2.x[:3], ax2, r2
+    inl = int((np.abs(_axis_distance(pts, sol_pt, axis) - r) < params.ransac_tolerance_m).sum())
+    return Cylinder(sol_pt, axis, r, inl)
+
+
+def internode_points(
+    stem_points: np.ndarray, insertions_z: list[float], params: StemParams = StemParams()
+) -> tuple[np.ndarray, tuple[float, float]]:
+    """Points of the ``params.internode``-th internode: the stem between leaf insertion (node) k and
+    k + 1, or node k and the stem top for the youngest (the simulator's definition, docs/sim.md; seed
+    000 counts internodes "from the bottom to the top").
+
+    A plant with too few leaves falls back to its highest internode, and with no leaf insertions at
+    all to the middle of the stem.
+    """
+    z = stem_points[:, 2]
+    top = float(z.max()) if len(z) else 0.0
+    bounds = [*sorted(insertions_z)]
+    bounds = [b for b in bounds if b < top] + [top]
+    k = params.internode
+    if len(bounds) >= k + 1:
+        lo, hi = bounds[k - 1], bounds[k]
+    elif len(bounds) >= 2:
+        lo, hi = bounds[-2], bounds[-1]
+    else:
+        lo, hi = float(np.quantile(z, 0.25)), float(np.quantile(z, 0.75))
+    pad = (hi - lo) * params.trim_fraction
+    sel = (z >= lo + pad) & (z <= hi - pad)
+    return stem_points[sel], (lo + pad, hi - pad)
+
+
+def stem_diameter(
+    stem_points: np.ndarray, insertions_z: list[float], params: StemParams = StemParams()
+) -> tuple[float, dict]:
+    """Diameter of the cylinder fitted to the chosen internode; returns ``(value, provenance)``."""
+    if len(stem_points) < params.min_points:
+        msg = f"stem diameter needs at least {params.min_points} stem points, got {len(stem_points)}; the organ segmentation found no stem"
+        raise TraitError(msg)
+    seg, (lo, hi) = internode_points(stem_points, insertions_z, params)
+    if len(seg) < params.min_points:
+        # the internode is too short (young plant) or occluded: widen to the lower stem half
+        z = stem_points[:, 2]
+        seg = stem_points[z <= np.quantile(z, 0.5)] if len(stem_points) else seg
+        lo, hi = (float(seg[:, 2].min()), float(seg[:, 2].max())) if len(seg) else (lo, hi)
+    cyl = fit_cylinder(seg, params, axis_hint=np.array([0.0, 0.0, 1.0]))
+    prov = {
+        "method": "cylinder_ransac_lsq",
+        "source": "seed 000 §2.5.2 eq. 17",
+        "internode": params.internode,
+        "z_range_m": [round(lo, 5), round(hi, 5)],
+        "points": len(seg),
+        "inliers": cyl.inliers,
+        "ransac_tolerance_m": params.ransac_tolerance_m,
+    }
+    return cyl.diameter_m, prov
+
+
+def stem_height(stem_points: np.ndarray, params: StemParams = StemParams()) -> tuple[float, dict]:
+    """seed 001: RANSAC line through the stem points; the stem height is the distance between the
+    extreme inlier projections, measured from the soil (z = 0) when the line starts above it."""
+    if len(stem_points) < 2:
+        msg = f"stem height needs stem points, got {len(stem_points)}; the organ segmentation found no stem"
+        raise TraitError(msg)
+    p, d, inl = ransac_line(stem_points, params.line_threshold_m)
+    if d[2] < 0:
+        d = -d
+    if d[2] < np.cos(np.radians(params.max_lean_deg)):
+        # a stem leaning more than this is no stem line (leaf or soil points won the consensus):
+        # report the vertical extent of the stem points instead
+        return float(stem_points[:, 2].max() - min(0.0, float(stem_points[:, 2].min()))), {
+            "method": "stem_z_extent",
+            "source": "fallback: RANSAC line leaned more than max_lean_deg",
+            "max_lean_deg": params.max_lean_deg,
+        }
+    t = (stem_points[inl] - p) @ d
+    top = p + t.max() * d
+    bottom = p + t.min() * d
+    if abs(d[2]) > 1e-6:  # extend the line down to the soil: the stem starts at the soil (seed 001 "contact with the soil")
+        bottom = p + (-p[2] / d[2]) * d
+    return float(np.linalg.norm(top - bottom)), {
+        "method": "ransac_line",
+        "source": "seed 001 eq. 4",
+        "threshold_m": params.line_threshold_m,
+        "inliers": int(inl.sum()),
+    }

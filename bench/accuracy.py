@@ -1,0 +1,327 @@
+"""Accuracy benchmark of segmentation + traits against the simulator's ground truth (issue 8, 5).
+
+Two modes:
+
+* ``--mode stores`` (the issue's end-to-end run): every case is simulated into a session store
+  (``phenorig.sim.writers.write_session_store``: rendering through the D435i / Kinect v2 models),
+  analysed by ``phenorig.analysis.session.analyze_session`` (reconstruction + segmentation + traits)
+  and compared with the ``truth.json`` written next to the store. Slow: ~2-3 min per session here.
+* ``--mode mesh``: the same plants, but the cloud is sampled directly from the plant mesh with
+  Gaussian noise of the fused cloud's size (``--noise-mm``); isolates segmentation + traits from
+  rendering and reconstruction. ~5 s per plant.
+
+Cases (defaults = the issue's minimum): ``--maize 20`` plants of 3-10 leaves and ``--beets 5`` sugar
+beets, each on the turntable with the D435i and with the Kinect v2, and a row of ``--row 10`` maize
+plants (D435i, seed 003's top-down platform). noise_scale 1.
+
+Per trait: n, R^2, RMSE, MAPE, our MAPE beside the best seed figure and the issue's goal; leaf
+count: exact-match rate. Leaves are matched to the truth leaves by tip position (Hungarian), so a
+missed or split leaf does not shift every other leaf. ``--json`` prints one JSON document instead.
+
+    .venv/bin/python bench/accuracy.py --mode mesh
+    .venv/bin/python bench/accuracy.py --mode stores --work /tmp/phenorig-acc --jobs 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+PLANT_TRAITS = ("height_m", "stem_diameter_m", "stem_height_m", "canopy_breadth_m", "max_canopy_area_m2",
+                "convex_hull_volume_m3", "projected_area_m2", "total_leaf_area_m2", "mean_leaf_inclination_deg")
+LEAF_TRAITS = ("length_m", "max_width_m", "area_m2", "inclination_deg", "azimuth_deg")
+# (goal MAPE %, goal R^2, best seed figure as printed in the issue)
+GOALS: dict[str, tuple[float | None, float | None, str]] = {
+    "height_m": (2.0, 0.99, "RMSE 8.61 mm, R^2 0.991, 4.93 % rel. error (001)"),
+    "stem_diameter_m": (8.0, None, "R^2 0.8907 (000)"),
+    "leaf_count": (None, None, "'similar to the real plants' (001)"),
+    "length_m": (4.0, None, "4.32 % mean relative error (001)"),
+    "max_width_m": (6.0, None, "4.06 % (001)"),
+    "area_m2": (6.0, None, "10.51 % (001, L x W proxy)"),
+    "total_leaf_area_m2": (5.0, None, "7.8 % MAPE (004)"),
+    "projected_area_m2": (3.0, None, "R^2 0.96-0.99 (003)"),
+    "convex_hull_volume_m3": (3.0, None, "R^2 0.96-0.99 (003)"),
+    "canopy_breadth_m": (3.0, None, "R^2 0.9562 (000)"),
+}
+SEED_MAPE = {"height_m": 4.93, "length_m": 4.32, "max_width_m": 4.06, "area_m2": 10.51, "total_leaf_area_m2": 7.8}
+
+
+def cases(n_maize: int, n_beets: int, n_row: int, sensors: tuple[str, ...]) -> list[dict[str, Any]]:
+    """The benchmark plan: turntable plants across growth stages per sensor, plus one row."""
+    out = []
+    for sensor in sensors:
+        for i in range(n_maize):
+            out.append({"rig": "turntable", "sensor": sensor, "species": "maize", "leaves": 3 + i % 8, "seed": 100 + i})
+        for i in range(n_beets):
+            out.append({"rig": "turntable", "sensor": sensor, "species": "sugar_beet", "leaves": 6 + 2 * i, "seed": 200 + i})
+    if n_row:
+        out.append({"rig": "row", "sensor": "d435i", "species": "maize", "leaves": [3 + i % 6 for i in range(n_row)], "seed": 300})
+    return out
+
+
+def _spec(case: dict[str, Any], views: int, resolution: tuple[int, int] | None = None) -> Any:
+    from phenorig.sim.spec import parse_spec
+
+    leaves = case["leaves"] if isinstance(case["leaves"], list) else [case["leaves"]]
+    prefix = "R" if case["rig"] == "row" else ("M" if case["species"] == "maize" else "B")
+    plants = [{"id": f"{prefix}{case['seed']}_{k}", "species": case["species"], "leaves": n} for k, n in enumerate(leaves)]
+    rig: dict[str, Any] = {"kind": case["rig"], "sensor": case["sensor"], "seed": case["seed"], "noise_scale": 1.0}
+    if case["rig"] != "row":
+        rig["views"] = views
+    if resolution and case["sensor"] == "d435i":
+        rig["resolution"] = list(resolution)
+    return parse_spec({"rig": rig, "plants": plants, "session": {"campaign": "accuracy"}})
+
+
+def _run_case_stores(case: dict[str, Any], work: str, views: int, resolution: tuple[int, int] | None = None) -> dict[str, Any]:
+    from phenorig.analysis.session import AnalyzeParams, analyze_session
+    from phenorig.sim.writers import write_session_store
+
+    spec = _spec(case, views, resolution)
+    tag = f"{case['rig']}_{case['sensor']}_{case['species']}_{case['seed']}"
+    sim_dir = Path(work) / "sim" / tag
+    t0 = time.perf_counter()
+    if not (sim_dir / "manifest.json").exists():
+        if sim_dir.exists():  # an interrupted earlier run: the simulator never overwrites
+            import shutil
+
+            shutil.rmtree(sim_dir)
+        write_session_store(spec, sim_dir, workers=1)
+    t_sim = time.perf_counter() - t0
+    stores = sorted(sim_dir.glob("**/session.zarr"))
+    rows = []
+    t1 = time.perf_counter()
+    for store in stores:
+        res = analyze_session(store, Path(work) / "out" / tag / store.parent.name, AnalyzeParams(species=case["species"]))
+        for p in res.plants:
+            tf = sim_dir / p.plant_id / "truth.json"
+            truth = json.loads(tf.read_text()) if tf.exists() else None
+            axis = np.array([*p.segmentation.stem.centre_xy, 0.0]) if p.segmentation is not None else np.zeros(3)
+            rows.append(_compare(case, p, truth, axis, invariant=True))
+        if not res.plants:
+            rows.append({"case": case, "status": res.status, "truth": None})
+    return {"case": case, "rows": rows, "t_sim_s": t_sim, "t_analyze_s": time.perf_counter() - t1}
+
+
+def _sample(model: Any, n: int, noise_m: float, rng: np.random.Generator) -> np.ndarray:
+    v, t = model.vertices, model.triangles[model.labels >= 1]
+    a = np.linalg.norm(np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]]), axis=1) / 2
+    f = rng.choice(len(t), n, p=a / a.sum())
+    u, w = rng.random(n), rng.random(n)
+    flip = u + w > 1
+    u[flip], w[flip] = 1 - u[flip], 1 - w[flip]
+    p = v[t[f, 0]] + u[:, None] * (v[t[f, 1]] - v[t[f, 0]]) + w[:, None] * (v[t[f, 2]] - v[t[f, 0]])
+    return p + rng.normal(0, noise_m, p.shape)
+
+
+def _run_case_mesh(case: dict[str, Any], n_points: int, noise_mm: dict[str, float]) -> dict[str, Any]:
+    from phenorig.analysis.segment.row import split_row
+    from phenorig.analysis.traits.plant import PlantParams, measure_plant
+    from phenorig.sim.plants import build_plant, plant_rng
+    from phenorig.sim.truth import compute_truth
+
+    spec = _spec(case, 1)
+    rng = np.random.default_rng(case["seed"])
+    noise = noise_mm[case["sensor"]] / 1000.0
+    models = [build_plant(p, plant_rng(spec.rig.seed, i)) for i, p in enumerate(spec.plants)]
+    params = replace(PlantParams(), species=case["species"])
+    rows = []
+    t0 = time.perf_counter()
+    if case["rig"] == "row":
+        clouds, offsets = [], {}
+        for i, m in enumerate(models):
+            pts = _sample(m, n_points // 2, noise, rng)
+            offsets[m.plant_id] = 0.13 * i + float(rng.normal(0, 0.005))  # seed 004 §2.2 spacing
+            pts[:, 0] += offsets[m.plant_id]
+            clouds.append(pts)
+        row_pts = np.vstack(clouds)
+        split = split_row(row_pts, [p.id for p in spec.plants])
+        for rp in split.plants:
+            pt = measure_plant(row_pts[rp.mask], params, plant_id=rp.plant_id)
+            k = [p.id for p in spec.plants].index(rp.plant_id)
+            truth = compute_truth(models[k])
+            rows.append(_compare(case, pt, truth, offset=offsets[rp.plant_id]))
+    else:
+        for m in models:
+            pt = measure_plant(_sample(m, n_points, noise, rng), params, plant_id=m.plant_id)
+            rows.append(_compare(case, pt, compute_truth(m)))
+    return {"case": case, "rows": rows, "t_analyze_s": time.perf_counter() - t0}
+
+
+def _match_leaves(found: list[Any], truth: list[dict[str, Any]], offset: np.ndarray | float = 0.0,
+                  invariant: bool = False) -> list[tuple[Any, dict[str, Any]]]:
+    """Pair found and true leaves by tip position (Hungarian on tip distances; 8 cm gate). ``offset``
+    is the plant frame's origin in the analysed cloud's frame (row position, stem axis). With
+    ``invariant`` (reconstructed clouds, whose frame is rotated about z against the plant frame) the
+    tips are compared by (distance from the stem axis, height, leaf length) only."""
+    if not found or not truth:
+        return []
+    off = np.array([offset, 0.0, 0.0]) if np.isscalar(offset) else np.asarray(offset, float)
+    if invariant:
+        def key(tip: np.ndarray, length: float) -> np.ndarray:
+            return np.array([np.hypot(tip[0], tip[1]), tip[2], length])
+
+        a = np.array([key(np.asarray(lt.tip) - off, lt.length_m) for lt in found])
+        b = np.array([key(np.asarray(t["tip_m"]), t["length_m"]) for t in truth])
+    else:
+        a = np.array([np.asarray(lt.tip) - off for lt in found])
+        b = np.array([np.asarray(t["tip_m"]) for t in truth])
+    cost = np.linalg.norm(a[:, None] - b[None], axis=2)
+    r, c = linear_sum_assignment(cost)
+    return [(found[i], truth[j]) for i, j in zip(r, c, strict=True) if cost[i, j] < 0.08]
+
+
+def _compare(case: dict[str, Any], p: Any, truth: dict[str, Any] | None, offset: np.ndarray | float = 0.0,
+             invariant: bool = False) -> dict[str, Any]:
+    row: dict[str, Any] = {"case": {k: v for k, v in case.items() if k != "leaves"}, "plant_id": p.plant_id, "status": p.status}
+    if truth is None:
+        row["truth"] = None
+        return row
+    row["traits"] = {k: (getattr(p, k), truth.get(k)) for k in PLANT_TRAITS}
+    row["leaf_count"] = (p.leaf_count, truth["leaf_count"])
+    pairs = _match_leaves(p.leaves, truth["leaves"], offset, invariant)
+    row["leaves"] = [{k: (getattr(lt, k), t[k]) for k in LEAF_TRAITS} for lt, t in pairs]
+    if invariant and pairs:  # azimuths up to the frame's rotation about z: remove the circular median offset
+        d = np.array([(lf["azimuth_deg"][0] - lf["azimuth_deg"][1] + 180) % 360 - 180 for lf in row["leaves"]])
+        rot = float(np.degrees(np.angle(np.mean(np.exp(1j * np.radians(d))))))
+        for lf in row["leaves"]:
+            lf["azimuth_deg"] = ((lf["azimuth_deg"][0] - rot) % 360.0, lf["azimuth_deg"][1])
+    row["leaves_matched"] = len(pairs)
+    return row
+
+
+def _stats(pairs: list[tuple[float, float]]) -> dict[str, float]:
+    arr = np.array([(a, b) for a, b in pairs if a is not None and b is not None and np.isfinite(a) and np.isfinite(b)], float)
+    if len(arr) == 0:
+        return {"n": 0}
+    est, tru = arr[:, 0], arr[:, 1]
+    ss = float(np.sum((tru - tru.mean()) ** 2))
+    r2 = 1.0 - float(np.sum((est - tru) ** 2)) / ss if ss > 0 else float("nan")
+    nz = tru != 0
+    return {"n": len(arr), "r2": r2, "rmse": float(np.sqrt(np.mean((est - tru) ** 2))),
+            "mape_pct": float(100 * np.mean(np.abs(est[nz] - tru[nz]) / np.abs(tru[nz]))) if nz.any() else float("nan"),
+            "bias_pct": float(100 * np.median((est[nz] - tru[nz]) / np.abs(tru[nz]))) if nz.any() else float("nan")}
+
+
+def _angle_stats(pairs: list[tuple[float, float]]) -> dict[str, float]:
+    arr = np.array([(a, b) for a, b in pairs if np.isfinite(a)], float)
+    if len(arr) == 0:
+        return {"n": 0}
+    d = (arr[:, 0] - arr[:, 1] + 180.0) % 360.0 - 180.0
+    return {"n": len(arr), "rmse": float(np.sqrt(np.mean(d**2))), "median_abs_deg": float(np.median(np.abs(d)))}
+
+
+def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
+    rows = [r for res in results for r in res["rows"] if r.get("truth", True) is not None and "traits" in r]
+    groups: dict[str, list[dict[str, Any]]] = {"all": rows}
+    for r in rows:
+        c = r["case"]
+        groups.setdefault(f"{c['rig']}/{c['sensor']}/{c['species']}", []).append(r)
+    out: dict[str, Any] = {}
+    for g, rs in groups.items():
+        s: dict[str, Any] = {"plants": len(rs)}
+        for k in PLANT_TRAITS:
+            s[k] = _stats([r["traits"][k] for r in rs])
+        lc = [r["leaf_count"] for r in rs]
+        s["leaf_count"] = {"n": len(lc), "exact_pct": float(100 * np.mean([a == b for a, b in lc])) if lc else float("nan"),
+                           "found": int(sum(a for a, _ in lc)), "true": int(sum(b for _, b in lc))}
+        leaves = [lf for r in rs for lf in r["leaves"]]
+        s["leaves_matched"] = len(leaves)
+        for k in ("length_m", "max_width_m", "area_m2"):
+            s[k] = _stats([lf[k] for lf in leaves])
+        s["inclination_deg"] = _angle_stats([lf["inclination_deg"] for lf in leaves])
+        s["azimuth_deg"] = _angle_stats([lf["azimuth_deg"] for lf in leaves])
+        out[g] = s
+    out["failed"] = [{"plant_id": r.get("plant_id"), "status": r.get("status")} for res in results for r in res["rows"] if r.get("status") != "ok"]
+    return out
+
+
+def _fmt(v: float | None, pct: bool = False) -> str:
+    if v is None or not np.isfinite(v):
+        return "-"
+    return f"{v:.2f}" if pct else f"{v:.4g}"
+
+
+def print_report(summary: dict[str, Any], meta: dict[str, Any]) -> None:
+    print(f"accuracy benchmark — mode {meta['mode']}, {meta['plants']} plants, {meta['elapsed_s']:.0f} s")
+    for g, s in summary.items():
+        if g == "failed":
+            continue
+        print(f"\n[{g}] {s['plants']} plants, {s['leaves_matched']} matched leaves")
+        print(f"  {'trait':<28}{'n':>4}{'R2':>8}{'RMSE':>11}{'MAPE%':>8}{'bias%':>8}  {'goal':<14}{'seed MAPE%':>10}{'ours/seed':>10}  best seed figure")
+        for k in (*PLANT_TRAITS, "length_m", "max_width_m", "area_m2"):
+            st = s[k]
+            goal = GOALS.get(k, (None, None, ""))
+            g_txt = (f"<= {goal[0]:g} %" if goal[0] else "") + (f", R2>={goal[1]}" if goal[1] else "")
+            ok = ""
+            if goal[0] and st.get("n"):
+                ok = " PASS" if st["mape_pct"] <= goal[0] and (goal[1] is None or st["r2"] >= goal[1]) else " MISS"
+            seed = SEED_MAPE.get(k)
+            ratio = st["mape_pct"] / seed if seed and st.get("n") else None
+            print(f"  {k:<28}{st.get('n', 0):>4}{_fmt(st.get('r2'), True):>8}{_fmt(st.get('rmse')):>11}{_fmt(st.get('mape_pct'), True):>8}"
+                  f"{_fmt(st.get('bias_pct'), True):>8}  {g_txt + ok:<14}{_fmt(seed, True):>10}{_fmt(ratio, True):>10}  {goal[2]}")
+        lc = s["leaf_count"]
+        print(f"  {'leaf_count exact %':<28}{lc['n']:>4}{'':>8}{'':>11}{_fmt(lc['exact_pct'], True):>8}{'':>8}  >= 95 %{' PASS' if lc['exact_pct'] >= 95 else ' MISS':<7}"
+              f"{'':>20}  found {lc['found']} / true {lc['true']}; seed: {GOALS['leaf_count'][2]}")
+        for k in ("inclination_deg", "azimuth_deg"):
+            st = s[k]
+            print(f"  {k:<28}{st.get('n', 0):>4}{'':>8}{_fmt(st.get('rmse')):>11}  median |err| {_fmt(st.get('median_abs_deg'), True)} deg")
+    if summary["failed"]:
+        print(f"\nnot ok ({len(summary['failed'])}):")
+        for f in summary["failed"][:20]:
+            print(f"  {f['plant_id']}: {f['status']}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--mode", choices=("stores", "mesh"), default="stores")
+    ap.add_argument("--maize", type=int, default=20)
+    ap.add_argument("--beets", type=int, default=5)
+    ap.add_argument("--row", type=int, default=10)
+    ap.add_argument("--sensors", default="d435i,kinect_v2")
+    ap.add_argument("--views", type=int, default=36, help="turntable views per session (stores mode)")
+    ap.add_argument("--resolution", default=None, help="stores mode: D435i mode WxH, e.g. 640x480 (default the spec's 1280x720)")
+    ap.add_argument("--points", type=int, default=300_000, help="points per plant (mesh mode)")
+    ap.add_argument("--noise-mm", default="d435i=1.0,kinect_v2=2.0", help="mesh mode: Gaussian noise per sensor")
+    ap.add_argument("--work", default=None, help="stores mode: directory for stores and outputs (kept; reused)")
+    ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args(argv)
+    plan = cases(a.maize, a.beets, a.row, tuple(a.sensors.split(",")))
+    noise = {kv.split("=")[0]: float(kv.split("=")[1]) for kv in a.noise_mm.split(",")}
+    t0 = time.perf_counter()
+    work = a.work or tempfile.mkdtemp(prefix="phenorig-acc-")
+    with ProcessPoolExecutor(max_workers=a.jobs) as pool:
+        if a.mode == "stores":
+            res_wh = tuple(int(x) for x in a.resolution.split("x")) if a.resolution else None
+            futs = [pool.submit(_run_case_stores, c, work, a.views, res_wh) for c in plan]
+        else:
+            futs = [pool.submit(_run_case_mesh, c, a.points, noise) for c in plan]
+        results = []
+        for f in futs:
+            results.append(f.result())
+            if not a.json:
+                print(f"  done {results[-1]['case']['rig']}/{results[-1]['case']['sensor']}/{results[-1]['case']['species']}"
+                      f" seed {results[-1]['case']['seed']}: {len(results[-1]['rows'])} plants", file=sys.stderr)
+    summary = summarise(results)
+    meta = {"mode": a.mode, "views": a.views if a.mode == "stores" else None, "resolution": a.resolution, "plants": sum(len(r["rows"]) for r in results), "elapsed_s": time.perf_counter() - t0,
+            "work": work if a.mode == "stores" else None, "noise_mm": noise if a.mode == "mesh" else None, "noise_scale": 1.0}
+    if a.json:
+        print(json.dumps({"meta": meta, "summary": summary, "goals": GOALS}, indent=1, default=float))
+    else:
+        print_report(summary, meta)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,95 @@
+"""Organ segmentation (analysis.segment.organs, region_growing) on simulator plants sampled as clouds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from phenorig.analysis.errors import SegmentationError
+from phenorig.analysis.segment.organs import LABEL_STEM, OrganParams, segment_organs
+from phenorig.analysis.segment.region_growing import RegionGrowingParams, region_growing
+from phenorig.sim.plants import build_plant
+from phenorig.sim.spec import PlantSpec
+
+
+def sample(model, n: int, noise_m: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Surface samples of the plant triangles (labels >= 1) with Gaussian noise, and their labels."""
+    rng = np.random.default_rng(seed)
+    v, t = model.vertices, model.triangles
+    keep = model.labels >= 1
+    t, lab = t[keep], model.labels[keep]
+    a = np.linalg.norm(np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]]), axis=1)
+    f = rng.choice(len(t), n, p=a / a.sum())
+    u, w = rng.random(n), rng.random(n)
+    flip = u + w > 1
+    u[flip], w[flip] = 1 - u[flip], 1 - w[flip]
+    p = v[t[f, 0]] + u[:, None] * (v[t[f, 1]] - v[t[f, 0]]) + w[:, None] * (v[t[f, 2]] - v[t[f, 0]])
+    return p + rng.normal(0, noise_m, p.shape), lab[f]
+
+
+def plant(species: str, leaves: int, seed: int):
+    return build_plant(PlantSpec(id=f"p{seed}", species=species, leaves=leaves), np.random.default_rng(seed))
+
+
+@pytest.mark.parametrize(("leaves", "seed"), [(4, 2), (7, 5)])
+def test_maize_leaves_counted_and_separated(leaves: int, seed: int) -> None:
+    pts, truth = sample(plant("maize", leaves, seed), 80_000, 0.001, seed)
+    seg = segment_organs(pts, OrganParams(species="maize"))
+    assert seg.leaf_count == leaves
+    # each found leaf is (mostly) one true leaf, and bottom-up order matches the simulator's
+    for i in range(1, leaves + 1):
+        lab = truth[seg.leaf_mask(i)]
+        assert np.mean(lab == i + 1) > 0.9, f"leaf {i} purity"
+    assert np.mean(truth[seg.stem_mask] == LABEL_STEM) > 0.7
+    assert list(seg.insertions_z) == sorted(seg.insertions_z)
+    assert abs(seg.stem.top_z - plant("maize", leaves, seed).stem.top_z) < 0.015
+
+
+def test_sugar_beet_rosette() -> None:
+    pts, truth = sample(plant("sugar_beet", 6, 1), 80_000, 0.001, 1)
+    seg = segment_organs(pts, OrganParams(species="sugar_beet"))
+    assert seg.leaf_count == 6
+    purities = []
+    for i in range(1, 7):
+        lab = truth[seg.leaf_mask(i)]
+        purities.append(np.mean(lab == np.bincount(lab).argmax()))
+    assert min(purities) > 0.85
+
+
+def test_region_growing_splits_a_crease() -> None:
+    # two flat 6 x 6 cm sheets meeting at 90 degrees: one region each
+    rng = np.random.default_rng(0)
+    a = np.c_[rng.uniform(0, 0.06, 3000), rng.uniform(0, 0.06, 3000), np.zeros(3000)]
+    b = np.c_[rng.uniform(0, 0.06, 3000), np.zeros(3000), rng.uniform(0.002, 0.06, 3000)]
+    lab = region_growing(np.vstack([a, b]), RegionGrowingParams(angle_deg=10.0))
+    la, lb = lab[:3000], lab[3000:]
+    assert np.bincount(la[la >= 0]).argmax() != np.bincount(lb[lb >= 0]).argmax()
+    assert np.mean(la == np.bincount(la[la >= 0]).argmax()) > 0.9
+
+
+def test_region_growing_method_runs_and_counts_leaves() -> None:
+    pts, _ = sample(plant("maize", 4, 2), 60_000, 0.0005, 2)
+    seg = segment_organs(pts, OrganParams(method="region_growing"))
+    assert seg.method == "region_growing"
+    assert seg.leaf_count >= 1
+
+
+@pytest.mark.parametrize("n", [0, 5])
+def test_tiny_cloud_is_a_typed_error(n: int) -> None:
+    with pytest.raises(SegmentationError, match="points"):
+        segment_organs(np.random.default_rng(0).random((n, 3)) * 0.1)
+
+
+def test_flat_soil_only_cloud_is_a_typed_error() -> None:
+    rng = np.random.default_rng(0)
+    soil = np.c_[rng.uniform(-0.1, 0.1, 5000), rng.uniform(-0.1, 0.1, 5000), rng.normal(0, 0.0005, 5000)]
+    with pytest.raises(SegmentationError, match="no plant"):
+        segment_organs(soil)
+
+
+def test_unknown_species_and_method_named() -> None:
+    pts = np.random.default_rng(0).random((500, 3)) * 0.1
+    with pytest.raises(SegmentationError, match="species"):
+        segment_organs(pts, OrganParams(species="rice"))
+    with pytest.raises(SegmentationError, match="method"):
+        segment_organs(pts, OrganParams(method="magic"))

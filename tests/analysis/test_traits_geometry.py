@@ -1,0 +1,109 @@
+"""Trait primitives on synthetic shapes with known answers: height, stem cylinder, canopy, leaf strip."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from phenorig.analysis.errors import TraitError
+from phenorig.analysis.traits.canopy import canopy_breadth, convex_hull_volume, max_canopy_area, projected_area
+from phenorig.analysis.traits.height import HeightParams, height_soil_plane, height_sphere, height_zrange, plant_height
+from phenorig.analysis.traits.leaf import LeafParams, leaf_traits
+from phenorig.analysis.traits.stem import fit_cylinder, stem_diameter, stem_height
+
+RNG = np.random.default_rng(0)
+
+
+def test_heights() -> None:
+    pts = np.c_[RNG.uniform(-0.05, 0.05, 2000), RNG.uniform(-0.05, 0.05, 2000), RNG.uniform(0.004, 0.3, 2000)]
+    pts[0] = [0.0, 0.0, 0.35]
+    assert height_zrange(pts) == pytest.approx(0.35 - pts[:, 2].min())
+    assert height_soil_plane(pts) == pytest.approx(0.35)
+    # a plane tilted by nothing but shifted 1 cm: distance of the top to it
+    assert height_soil_plane(pts, (np.array([0, 0, 1.0]), -0.01)) == pytest.approx(0.34)
+    assert height_sphere(pts) == pytest.approx(0.35)  # seed 000: top to the soil below it
+    assert plant_height(pts, HeightParams(method="zrange")) == pytest.approx(height_zrange(pts))
+    with pytest.raises(TraitError, match="unknown height method"):
+        plant_height(pts, HeightParams(method="laser"))
+    with pytest.raises(TraitError, match="at least 3"):
+        height_zrange(pts[:2])
+
+
+def cylinder(r: float, z0: float, z1: float, n: int, noise: float, tilt: float = 0.0) -> np.ndarray:
+    a = RNG.uniform(0, 2 * np.pi, n)
+    z = RNG.uniform(z0, z1, n)
+    p = np.c_[r * np.cos(a) + 0.01, r * np.sin(a) - 0.02, z] + RNG.normal(0, noise, (n, 3))
+    p[:, 0] += tilt * p[:, 2]
+    return p
+
+
+def test_cylinder_fit_recovers_radius_and_axis() -> None:
+    c = fit_cylinder(cylinder(0.005, 0.0, 0.06, 4000, 0.0003, tilt=0.1))
+    assert c.diameter_m == pytest.approx(0.010, rel=0.04)
+    assert abs(c.axis @ (np.array([0.1, 0, 1.0]) / np.linalg.norm([0.1, 0, 1.0]))) > 0.99
+
+
+def test_cylinder_fit_ignores_a_sheath() -> None:
+    stem = cylinder(0.006, 0.0, 0.05, 3000, 0.0003)
+    sheath = np.c_[RNG.uniform(0.016, 0.03, 400), RNG.uniform(-0.025, -0.015, 400), RNG.uniform(0.0, 0.05, 400)]
+    d, prov = stem_diameter(np.vstack([stem, sheath]), [0.01, 0.02, 0.03, 0.045])
+    assert d == pytest.approx(0.012, rel=0.06)
+    assert prov["internode"] == 3 and prov["z_range_m"][0] >= 0.03
+
+
+def test_stem_height_ransac_line() -> None:
+    h, prov = stem_height(cylinder(0.004, 0.002, 0.12, 3000, 0.0003))
+    assert h == pytest.approx(0.12, abs=0.004)
+    assert prov["method"] == "ransac_line"
+
+
+def test_canopy_on_a_box_and_a_disc() -> None:
+    box = RNG.uniform([-0.1, -0.05, 0.0], [0.1, 0.05, 0.2], (20000, 3))
+    assert canopy_breadth(box)[0] == pytest.approx(np.hypot(0.2, 0.1), rel=0.01)
+    area, prov = max_canopy_area(box)
+    assert prov["length_m"] * prov["width_m"] == pytest.approx(area)
+    assert convex_hull_volume(box)[0] == pytest.approx(0.2 * 0.1 * 0.2, rel=0.02)
+    r = np.sqrt(RNG.uniform(0, 1, 200_000)) * 0.05
+    a = RNG.uniform(0, 2 * np.pi, 200_000)
+    disc = np.c_[r * np.cos(a), r * np.sin(a), np.full(200_000, 0.1)]
+    pa, prov = projected_area(disc)
+    assert pa == pytest.approx(np.pi * 0.05**2, rel=0.03)
+    assert prov["grid_m"] == 0.001
+    with pytest.raises(TraitError, match="degenerate"):
+        convex_hull_volume(np.c_[RNG.random((50, 2)), np.zeros(50)])
+
+
+def strip(length: float, width: float, tilt_deg: float, az_deg: float, n: int, noise: float) -> np.ndarray:
+    """A flat blade from the origin outward along azimuth ``az``, tilted up by ``tilt``."""
+    s = RNG.uniform(0, length, n)
+    t = RNG.uniform(-width / 2, width / 2, n)
+    az, tl = np.radians(az_deg), np.radians(tilt_deg)
+    d = np.array([np.cos(az) * np.cos(tl), np.sin(az) * np.cos(tl), np.sin(tl)])
+    lat = np.array([-np.sin(az), np.cos(az), 0.0])
+    return 0.01 * np.array([np.cos(az), np.sin(az), 0]) + np.array([0, 0, 0.05]) + s[:, None] * d + t[:, None] * lat + RNG.normal(0, noise, (n, 3))
+
+
+def test_leaf_strip_length_width_area_angles() -> None:
+    pts = strip(0.30, 0.04, 30.0, 120.0, 40_000, 0.0005)
+    lt = leaf_traits(pts, np.zeros(2))
+    assert lt.length_m == pytest.approx(0.30, rel=0.03)
+    assert lt.max_width_m == pytest.approx(0.04, rel=0.05)
+    assert lt.area_m2 == pytest.approx(0.012, rel=0.04)
+    assert lt.inclination_deg == pytest.approx(30.0, abs=2.0)
+    assert lt.azimuth_deg == pytest.approx(120.0, abs=2.0)
+    assert lt.area_lxw_m2 == pytest.approx(lt.length_m * lt.max_width_m)
+    assert lt.area_075lxw_m2 == pytest.approx(0.75 * lt.area_lxw_m2)
+    poly = leaf_traits(pts, np.zeros(2), LeafParams(midrib="polynomial"))
+    assert poly.length_m == pytest.approx(0.30, rel=0.03)
+
+
+def test_leaf_poisson_area_method() -> None:
+    pts = strip(0.15, 0.04, 10.0, 0.0, 20_000, 0.0003)
+    lt = leaf_traits(pts, np.zeros(2), LeafParams(area="poisson", poisson_depth=8))
+    assert lt.area_m2 == pytest.approx(0.006, rel=0.25)
+    assert lt.provenance["area_m2"]["method"] == "poisson_trimmed"
+
+
+def test_leaf_too_small_is_a_typed_error() -> None:
+    with pytest.raises(TraitError, match="too small"):
+        leaf_traits(RNG.random((10, 3)) * 0.01, np.zeros(2))

@@ -1,0 +1,126 @@
+"""measure_plant against the simulator's truth, bad input statuses, the tables and the CLI verbs."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_segment_organs import plant, sample
+
+from phenorig.analysis.session import AnalyzeParams, analyze_session, write_labelled_ply
+from phenorig.analysis.traits.plant import PlantParams, measure_plant
+from phenorig.analysis.traits.table import LEAF_COLUMNS, TRAIT_COLUMNS, write_tables
+from phenorig.cli import main
+from phenorig.sim.truth import compute_truth
+
+
+@pytest.fixture(scope="module")
+def maize5() -> tuple[np.ndarray, dict]:
+    m = plant("maize", 5, 3)
+    pts, _ = sample(m, 90_000, 0.001, 3)
+    return pts, compute_truth(m)
+
+
+@pytest.fixture(scope="module")
+def measured(maize5: tuple[np.ndarray, dict]):
+    return measure_plant(maize5[0], PlantParams(), plant_id="M5", session_id="s1")
+
+
+def test_maize_traits_close_to_truth(maize5: tuple[np.ndarray, dict], measured) -> None:
+    _, truth = maize5
+    pt = measured
+    assert pt.status == "ok", pt.status
+    assert pt.leaf_count == truth["leaf_count"]
+    assert pt.height_m == pytest.approx(truth["height_m"], rel=0.02)
+    assert pt.stem_diameter_m == pytest.approx(truth["stem_diameter_m"], rel=0.15)
+    assert pt.stem_height_m == pytest.approx(truth["stem_height_m"], rel=0.1)
+    assert pt.canopy_breadth_m == pytest.approx(truth["canopy_breadth_m"], rel=0.03)
+    assert pt.total_leaf_area_m2 == pytest.approx(truth["total_leaf_area_m2"], rel=0.06)
+    assert pt.projected_area_m2 == pytest.approx(truth["projected_area_m2"], rel=0.08)
+    assert pt.convex_hull_volume_m3 == pytest.approx(truth["convex_hull_volume_m3"], rel=0.08)
+    assert pt.mean_leaf_inclination_deg == pytest.approx(truth["mean_leaf_inclination_deg"], abs=5)
+    for lt, tl in zip(pt.leaves, truth["leaves"], strict=True):  # bottom-up order = the simulator's
+        assert lt.length_m == pytest.approx(tl["length_m"], rel=0.08)
+        assert lt.max_width_m == pytest.approx(tl["max_width_m"], rel=0.08)
+        assert abs((lt.azimuth_deg - tl["azimuth_deg"] + 180) % 360 - 180) < 10
+    assert pt.provenance["stem_diameter_m"]["method"] == "cylinder_ransac_lsq"
+    assert pt.provenance["height_m"]["source"] == "seed 003"
+
+
+def test_bad_inputs_give_a_status_not_an_exception() -> None:
+    assert measure_plant(np.empty((0, 3))).status.startswith("failed: cloud has 0")
+    flat = np.c_[np.random.default_rng(0).random((5000, 2)) * 0.1, np.zeros(5000)]
+    assert "no points above the soil" in measure_plant(flat).status
+    rng = np.random.default_rng(1)
+    a = rng.uniform(0, 2 * np.pi, 20000)
+    stem_only = np.c_[0.004 * np.cos(a), 0.004 * np.sin(a), rng.uniform(0.0, 0.1, 20000)]
+    pt = measure_plant(stem_only)
+    assert pt.status.startswith("partial:") and "no leaves found" in pt.status
+    assert pt.leaf_count == 0 and np.isfinite(pt.height_m)
+
+
+def test_tables_columns_and_provenance(tmp_path: Path, measured) -> None:
+    good = measured
+    bad = measure_plant(np.empty((0, 3)), plant_id="X", session_id="s1")
+    paths = write_tables(tmp_path, [good, bad])
+    with paths["traits"].open() as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0])[: len(TRAIT_COLUMNS)] == list(TRAIT_COLUMNS)
+    assert rows[0]["status"] == "ok" and rows[1]["status"].startswith("failed")
+    assert rows[1]["height_m"] == ""
+    with paths["leaves"].open() as f:
+        leaves = list(csv.DictReader(f))
+    assert list(leaves[0])[: len(LEAF_COLUMNS)] == list(LEAF_COLUMNS)
+    assert [r["leaf_index"] for r in leaves] == [str(i) for i in range(1, good.leaf_count + 1)]
+    prov = json.loads(paths["provenance"].read_text())
+    assert prov["plants"][0]["traits"]["convex_hull_volume_m3"]["method"] == "quickhull"
+
+
+def test_labelled_ply_round_trip(tmp_path: Path) -> None:
+    import open3d as o3d
+
+    pts = np.random.default_rng(0).random((100, 3))
+    lab = np.arange(100) % 4
+    p = write_labelled_ply(tmp_path / "o.ply", pts, lab)
+    pc = o3d.io.read_point_cloud(str(p))
+    assert np.allclose(np.asarray(pc.points), pts, atol=1e-6)
+    raw = p.read_bytes()
+    assert b"property int label" in raw
+
+
+def test_traits_cli_on_a_text_file_in_mm(tmp_path: Path, maize5: tuple[np.ndarray, dict]) -> None:
+    pts, truth = maize5
+    f = tmp_path / "plant.xyz"
+    sub = pts[::2]
+    np.savetxt(f, np.c_[sub * 1000.0, np.arange(len(sub)) % 7], fmt="%.3f", header="x y z label", comments="")
+    out = tmp_path / "out"
+    rc = main(["traits", str(f), "--out", str(out), "--units", "mm", "--up", "z"])
+    assert rc == 0
+    for name in ("traits.csv", "leaves.csv", "traits.provenance.json", "organs.ply", "preview.png"):
+        assert (out / name).is_file(), name
+    with (out / "traits.csv").open() as fh:
+        row = next(csv.DictReader(fh))
+    assert int(row["leaf_count"]) == truth["leaf_count"]
+    assert float(row["height_m"]) == pytest.approx(truth["height_m"], rel=0.03)
+
+
+def test_analyze_a_missing_store_fails_cleanly(tmp_path: Path) -> None:
+    res = analyze_session(tmp_path / "nope.zarr", tmp_path / "out", AnalyzeParams())
+    assert res.status.startswith("failed")
+    assert (tmp_path / "out" / "traits.csv").is_file()
+    rc = main(["analyze", str(tmp_path / "nope.zarr"), "--out", str(tmp_path / "cli")])
+    assert rc == 3
+
+
+def test_sugar_beet_blade_only() -> None:
+    m = plant("sugar_beet", 6, 1)
+    pts, _ = sample(m, 80_000, 0.001, 1)
+    truth = compute_truth(m)
+    pt = measure_plant(pts, replace(PlantParams(), species="sugar_beet"))
+    assert pt.leaf_count == 6
+    assert np.isnan(pt.stem_diameter_m)
+    assert pt.total_leaf_area_m2 == pytest.approx(truth["total_leaf_area_m2"], rel=0.08)
