@@ -27,6 +27,9 @@ class DurableStore(LocalStore):
         self.fsync = fsync
         self._written: set[str] = set()
         self._lock = threading.Lock()
+        # held for a whole sync: a commit's sync returns only after every earlier sync has finished,
+        # so no key taken by a concurrent (background) sync is still unsynced when a commit lands
+        self._sync_lock = threading.Lock()
 
     async def set(self, key: str, value: Buffer) -> None:
         await super().set(key, value)
@@ -38,6 +41,10 @@ class DurableStore(LocalStore):
         """fsync every file written since the last call, then their directories."""
         if not self.fsync:
             return
+        with self._sync_lock:
+            self._sync()
+
+    def _sync(self) -> None:
         with self._lock:
             keys, self._written = self._written, set()
         dirs: set[Path] = set()

@@ -299,7 +299,13 @@ class StreamWriter:
             self._guard(lambda: arr.resize((grow, *arr.shape[1:])), name, start, end)
             self._capacity[name] = grow
         data = tail.take_full() if tail.full else tail.partial()
-        job = self._session._pool.submit(self._guard, lambda: arr.__setitem__(slice(start, end), data), name, start, end)
+        store = self._session._store
+
+        def write_and_sync() -> None:
+            arr[start:end] = data
+            store.sync()  # fsync in the background, so the commit under the lock has little left to do
+
+        job = self._session._pool.submit(self._guard, write_and_sync, name, start, end)
         self._inflight.append(job)
         while len(self._inflight) > self._session.max_inflight:
             self._inflight.popleft().result()
