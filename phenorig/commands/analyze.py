@@ -1,81 +1,48 @@
-"""``phenorig analyze STORE... --out DIR``: reconstruct, segment and measure every session store.
+"""``phenorig analyze CAMPAIGN_DIR_OR_STORE... --out DIR``: reconstruct, segment and measure sessions.
 
-Each store's outputs go to ``DIR/<name>/`` (``traits.csv``, ``leaves.csv``, ``traits.provenance.json``,
-``organs.ply``, ``preview.png``; see docs/traits.md) and all plants are gathered in ``DIR/traits.csv``
-and ``DIR/leaves.csv``. The exit code is 0 when every plant of every store is ``ok``, 3 when some
-plants or stores failed (their rows say why in ``status``), 1 for a usage error.
+Every session store found under the inputs (local directories or fsspec URLs) is analysed by
+:func:`phenorig.analysis.session.analyze_session` in parallel on dask.distributed
+(:func:`phenorig.analysis.batch.run_campaign`): a LocalCluster by default, ``--scheduler`` for an
+existing cluster. Outputs per session go to ``DIR/<campaign>/sessions/<name>/`` (``traits.csv``,
+``leaves.csv``, ``traits.provenance.json``, ``organs.ply``, ``preview.png``; docs/traits.md) and
+per campaign to ``DIR/<campaign>/`` (merged ``traits``/``leaves`` as CSV and Parquet,
+``campaign.json``). Sessions whose outputs are newer than their store are skipped (resume).
+Exit code 0 when every plant of every session is ``ok``, 3 when some failed (their rows and
+``campaign.json`` say why), 1 for an input error.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
-import re
-from pathlib import Path
 
 NAME = "analyze"
-HELP = "reconstruct + segment + measure traits of session stores (traits.csv, leaves.csv, organs.ply, preview.png)"
+HELP = "reconstruct + segment + measure session stores or campaigns, in parallel on Dask"
 EXIT_SOME_FAILED = 3
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("stores", nargs="+", metavar="STORE", help="session store directories (*.zarr)")
+    parser.add_argument("stores", nargs="+", metavar="CAMPAIGN_DIR_OR_STORE",
+                        help="campaign directories, session stores (*.zarr) or fsspec URLs")
     parser.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
     parser.add_argument("--species", choices=("maize", "sugar_beet"), help="override the species (default: from the store, else maize)")
     parser.add_argument("--no-preview", action="store_true", help="skip the PNG previews")
-
-
-def _name(store: Path, used: set[str]) -> str:
-    base = store.name[:-5] if store.name.endswith(".zarr") else store.name
-    if base in ("session", ""):
-        base = store.parent.name or "session"
-    base = re.sub(r"[^A-Za-z0-9_.-]", "_", base)
-    name, k = base, 2
-    while name in used:
-        name, k = f"{base}_{k}", k + 1
-    used.add(name)
-    return name
-
-
-def _concat(out: Path, parts: list[Path], filename: str) -> None:
-    rows: list[dict[str, str]] = []
-    fields: list[str] = []
-    for d in parts:
-        f = d / filename
-        if not f.is_file():
-            continue
-        with f.open(newline="") as fh:
-            r = csv.DictReader(fh)
-            for c in r.fieldnames or []:
-                if c not in fields:
-                    fields.append(c)
-            rows.extend(r)
-    with (out / filename).open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=fields)
-        w.writeheader()
-        w.writerows(rows)
+    parser.add_argument("--scheduler", metavar="tcp://HOST:8786", help="use an existing dask scheduler (default: a LocalCluster)")
+    parser.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
+    parser.add_argument("--memory-limit", help="per worker, e.g. 4GiB (default: 80%% of RAM shared out)")
+    parser.add_argument("--no-resume", action="store_true", help="re-analyse sessions whose outputs are up to date")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
 def run(args: argparse.Namespace) -> int:
+    from phenorig.analysis.batch import run_campaign
     from phenorig.analysis.session import AnalyzeParams, analyze_session
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     params = AnalyzeParams(species=args.species, preview=not args.no_preview)
-    used: set[str] = set()
-    dirs, bad = [], 0
-    for s in args.stores:
-        store = Path(s)
-        d = out / _name(store, used)
-        res = analyze_session(store, d, params)
-        dirs.append(d)
-        n_ok = sum(p.status == "ok" for p in res.plants)
-        print(f"{store}: {res.status} — {n_ok}/{len(res.plants)} plants ok -> {d}")
-        for p in res.plants:
-            if p.status != "ok":
-                print(f"  {p.plant_id}: {p.status}")
-        bad += res.status != "ok"
-    _concat(out, dirs, "traits.csv")
-    _concat(out, dirs, "leaves.csv")
-    print(f"{out / 'traits.csv'}, {out / 'leaves.csv'}")
-    return EXIT_SOME_FAILED if bad else 0
+    res = run_campaign(args.stores, args.out, scheduler=args.scheduler, workers=args.workers, analyze=analyze_session,
+                       params=params, resume=not args.no_resume, progress=not args.quiet, memory_limit=args.memory_limit)
+    for s in res.sessions:
+        extra = f" ({s.analysis_status})" if s.analysis_status not in (None, "ok") else ""
+        print(f"{s.store}: {s.status}{extra}" + (f": {s.error}" if s.error else ""))
+    for campaign, d in res.campaigns.items():
+        print(f"{campaign}: {d / 'traits.csv'}, {d / 'leaves.csv'}, {d / 'campaign.json'}")
+    return EXIT_SOME_FAILED if res.failed else 0

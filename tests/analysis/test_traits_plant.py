@@ -113,7 +113,7 @@ def test_analyze_a_missing_store_fails_cleanly(tmp_path: Path) -> None:
     assert res.status.startswith("failed")
     assert (tmp_path / "out" / "traits.csv").is_file()
     rc = main(["analyze", str(tmp_path / "nope.zarr"), "--out", str(tmp_path / "cli")])
-    assert rc == 3
+    assert rc == 1  # an input that does not exist is an input error, named on stderr
 
 
 def test_sugar_beet_blade_only() -> None:
