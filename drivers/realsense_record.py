@@ -16,9 +16,15 @@ recordings with frame gaps #4766):
   the software sensors;
 - the recorder only finishes the file when it is destroyed, so every librealsense object is dropped
   inside :func:`_record` and the file is checked (message counts per topic) before returning;
-- the message time of each frame in the bag is the host time of writing; playback with
-  ``set_real_time(False)`` replays in that order, so frames and motion samples are injected merged
-  by device timestamp.
+- the recorder stamps every message with the host time since it started recording, not the
+  frame's timestamp (librealsense 2.59: 30 frames injected in a loop got message times spanning
+  ~2 ms), and playback with ``set_real_time(True)`` paces by those message times, from the first
+  frame's: such a file would replay in milliseconds. After the recorder
+  has closed the file, :func:`_retime` rewrites the message time of every frame (data, metadata,
+  camera_info) and motion sample to its *device* timestamp, offset to the first one, so a
+  real-time playback runs at the recorded rate (30 Hz for 30 fps frames). Frames and motion
+  samples are injected merged by device timestamp, so message order (what non-real-time playback
+  follows) is unchanged.
 
 Conversions between our calibration types and ``rs.intrinsics`` / ``rs.extrinsics`` live here
 too, shared with the driver. ``rs2_extrinsics.rotation`` is *column-major* (rs_types.h); our
@@ -176,7 +182,8 @@ def write_recording(
         compression=compression,
     )
     gc.collect()  # the recorder writes its last messages when it is destroyed
-    _check_written(path, counts)
+    _check_written(path, {k: len(v) for k, v in counts.items()})
+    _retime(path, counts)
 
 
 def _merged(
@@ -246,8 +253,10 @@ def _record(
     gyro_fps: int,
     compression: bool,
     with_ir: bool = False,
-) -> dict[str, int]:
-    """Build the software device, record every event; all librealsense objects die on return."""
+) -> dict[str, list[int]]:
+    """Build the software device, record every event; all librealsense objects die on return.
+
+    Returns the device timestamps (ns) injected per stream, in injection order."""
     dev = rs.software_device()
     for info, value in (
         (rs.camera_info.name, name),
@@ -294,18 +303,18 @@ def _record(
     gyro_mp = gyro_profile.as_motion_stream_profile()
     ir_vp = ir_profile.as_video_stream_profile() if ir_profile is not None else None
     ir_intr = cal.ir or cal.depth
-    counts = {"depth": 0, "color": 0, "ir": 0, "accel": 0, "gyro": 0}
+    counts: dict[str, list[int]] = {"depth": [], "color": [], "ir": [], "accel": [], "gyro": []}
     for t_ns, _order, kind, payload in events:
         ts = ns_to_rs_ms(t_ns)
         if kind == "video":
             number, color, depth, ir = payload
-            color = _checked(color, (cal.color.height, cal.color.width, 3), np.uint8, "colour", counts["color"])
-            depth = _checked(depth, (cal.depth.height, cal.depth.width), np.uint16, "depth", counts["depth"])
+            color = _checked(color, (cal.color.height, cal.color.width, 3), np.uint8, "colour", len(counts["color"]))
+            depth = _checked(depth, (cal.depth.height, cal.depth.width), np.uint16, "depth", len(counts["depth"]))
             parts = [(depth_sensor, depth_vp, depth, 2), (color_sensor, color_vp, color, 3)]
             if ir_vp is not None:
-                ir = _checked(ir, (ir_intr.height, ir_intr.width), np.uint8, "ir", counts["ir"])
+                ir = _checked(ir, (ir_intr.height, ir_intr.width), np.uint8, "ir", len(counts["ir"]))
                 parts.append((depth_sensor, ir_vp, ir, 1))
-                counts["ir"] += 1
+                counts["ir"].append(t_ns)
             for sensor, profile, pixels, bpp in parts:
                 sensor.set_metadata(rs.frame_metadata_value.frame_counter, int(number))
                 sensor.set_metadata(rs.frame_metadata_value.frame_timestamp, int(t_ns // 1000))
@@ -320,8 +329,8 @@ def _record(
                 if profile is depth_vp:
                     frame.depth_units = float(cal.depth_scale)
                 sensor.on_video_frame(frame)
-            counts["depth"] += 1
-            counts["color"] += 1
+            counts["depth"].append(t_ns)
+            counts["color"].append(t_ns)
         else:
             sample: MotionSample = payload
             if sample.stream not in ("accel", "gyro"):
@@ -336,7 +345,7 @@ def _record(
             mframe.frame_number = int(sample.frame_number)
             mframe.profile = accel_mp if sample.stream == "accel" else gyro_mp
             motion_sensor.on_motion_frame(mframe)
-            counts[sample.stream] += 1
+            counts[sample.stream].append(t_ns)
     for sensor, _profiles in opened:
         sensor.stop()
         sensor.close()
@@ -354,15 +363,71 @@ def _checked(arr: Any, shape: tuple[int, ...], dtype: Any, what: str, index: int
     return np.ascontiguousarray(a)
 
 
+#: rosbag2 topic of each stream's samples (librealsense 2.59 ros_file_format); the stream's other
+#: per-frame topics (``image/metadata``, ``image/camera_info``) share the prefix before the last part
+_DATA_TOPICS = {
+    "depth": "/device_0/sensor_0/Depth_0/image/data",
+    "ir": "/device_0/sensor_0/Infrared_1/image/data",
+    "color": "/device_0/sensor_1/Color_0/image/data",
+    "accel": "/device_0/sensor_2/Accel_0/imu/data",
+    "gyro": "/device_0/sensor_2/Gyro_0/imu/data",
+}
+
+
+def _stream_prefix(data_topic: str) -> str:
+    """``/device_0/sensor_0/Depth_0/image/data`` -> ``/device_0/sensor_0/Depth_0/``."""
+    return data_topic.rsplit("/", 2)[0] + "/"
+
+
+def _retime(path: Path, times: dict[str, list[int]]) -> None:
+    """Give every frame's and motion sample's messages its device time (module doc).
+
+    The k-th data message of a stream is the k-th sample injected into it (checked by
+    :func:`_check_written`); the stream's metadata and camera_info messages written right after it
+    get the same time. Message times become ``first + (t_device - t_device_first)``, where
+    ``first`` is the recorder's own time of the first sample, so the device, sensor and stream
+    description messages (time 0) stay in front.
+    """
+    starts = [t[0] for t in times.values() if t]
+    if not starts:
+        return
+    t_first = min(starts)
+    prefixes = {_stream_prefix(topic): stream for stream, topic in _DATA_TOPICS.items()}
+    try:
+        con = sqlite3.connect(str(path))
+        try:
+            rows = con.execute(
+                "SELECT m.id, t.name, m.timestamp FROM messages m JOIN topics t ON t.id = m.topic_id ORDER BY m.id"
+            ).fetchall()
+            index = dict.fromkeys(times, 0)
+            current: dict[str, int] = {}
+            base: int | None = None
+            updates: list[tuple[int, int]] = []
+            for mid, topic, stamp in rows:
+                prefix = next((p for p in prefixes if topic.startswith(p)), None)
+                if prefix is None:
+                    continue
+                stream = prefixes[prefix]
+                if topic.startswith(_DATA_TOPICS[stream]):
+                    if base is None:
+                        base = int(stamp)
+                    current[stream] = base + (times[stream][index[stream]] - t_first)
+                    index[stream] += 1
+                elif stream not in current or not (topic.endswith("/metadata") or topic.endswith("/camera_info")):
+                    continue  # description messages before the first sample (info, intrinsics, tf)
+                updates.append((current[stream], mid))
+            con.executemany("UPDATE messages SET timestamp = ? WHERE id = ?", updates)
+            con.commit()
+        finally:
+            con.close()
+    except sqlite3.Error as exc:
+        msg = f"cannot set the message times of {path} to the frames' device times: {exc}"
+        raise RecordingWriteError(msg) from exc
+
+
 def _check_written(path: Path, counts: dict[str, int]) -> None:
     """The recorder reports nothing when it loses frames: count the messages it wrote."""
-    topics = {
-        "depth": "/device_0/sensor_0/Depth_0/image/data",
-        "ir": "/device_0/sensor_0/Infrared_1/image/data",
-        "color": "/device_0/sensor_1/Color_0/image/data",
-        "accel": "/device_0/sensor_2/Accel_0/imu/data",
-        "gyro": "/device_0/sensor_2/Gyro_0/imu/data",
-    }
+    topics = _DATA_TOPICS
     try:
         con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
         try:

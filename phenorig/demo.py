@@ -15,9 +15,27 @@ Per plant of a simulator spec (:mod:`phenorig.sim`):
 5. **compare**: ``DIR/traits.csv`` and ``DIR/leaves.csv`` for all plants, and a table of each
    estimated trait next to the ground truth.
 
-Only step-and-shoot turntable specs are recorded this way: a continuous turntable or a row
-platform needs replays of the total station and IMU lines with real-time pacing, which the demo
-does not fake (it says so instead).
+A **row** spec (a moving platform, seed 003 §2.1 / seed 004 §2.1) is one pass over all plants:
+
+1. simulate the pass; ``truth/<plant>/`` per plant;
+2. device fixtures in ``DIR/fixtures/row/``: the D435i recording, and the VN-100 (``$VNYMR``) and
+   total-station (``$PTNL,PJK``, the local grid) transcripts written by the simulator's device-format
+   writers (:mod:`phenorig.sim.devformats`) with their recorded timing;
+3. record them with the daemon's *continuous* session, every device replayed at its recorded
+   pace: ``realsense+file://...?real_time=1`` (the recording's message times are the frames'
+   device times, drivers/realsense_record.py), ``replay+vectornav://...?rate=1`` and
+   ``replay+nmea-ts://...?rate=1``. The three clocks start when the devices open, so every
+   fixture begins with ``LEAD_IN_S`` of the platform standing at the row's start (the operator
+   starting the recording before driving off): whatever the session misses while it starts up is
+   that still lead-in, and the host timestamps of all streams line up as on a real platform;
+4. analyse the one store (row split into plants) and compare each plant with its truth.
+
+The daemon config has no ``[platform]`` section and the session metadata no plant list yet, so the
+demo hands the session a config whose store copy carries ``platform`` (prism lever arm,
+cam2platform, site axes: what the analysis reads) and the ``sim`` spec, and a plan whose metadata
+lists the plants in row order (:class:`_RowConfig`, :class:`_RowPlan`).
+
+A ``turntable-continuous`` spec is refused with a message (not recorded through the daemon yet).
 """
 
 from __future__ import annotations
@@ -27,14 +45,22 @@ import json
 import math
 import shutil
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from phenorig.daemon.config import from_dict
-from phenorig.daemon.session import Session, SessionRequest
+import numpy as np
+
+from phenorig.daemon.config import Config, from_dict
+from phenorig.daemon.session import Session, SessionPlan, SessionRequest
 from phenorig.daemon.supervisor import Rig
+
+#: seconds of a still platform at the start of every row fixture: longer than the rig needs from
+#: opening the devices (when the replays' clocks start) to the session's first read
+LEAD_IN_S = 2.0
+#: camera frame rate during the lead-in (still views; fewer frames, a smaller recording)
+LEAD_IN_FPS = 2
 
 #: the greenhouse default: one maize plant, D435i at 640x480 (a D435i mode, seed 003 §2.1 uses
 #: 1280x720; the smaller mode keeps rendering + analysis under two minutes on two cores),
@@ -147,6 +173,17 @@ def _record(spec: Any, plant_index: int, fixture: Path, stores: Path, log: Log) 
             },
         }
     )
+    req = SessionRequest(
+        kind="turntable",
+        plant_id=pspec.id,
+        genotype=pspec.genotype,
+        notes=spec.session.get("notes", "") or "phenorig demo (simulated)",
+    )
+    return _run_session(cfg, req, log)
+
+
+def _run_session(cfg: Config, req: SessionRequest, log: Log, plants: tuple[str, ...] = ()) -> Any:
+    """Open ``cfg.devices`` under the daemon's supervisor and run one daemon :class:`Session`."""
     rig = Rig(dict(cfg.devices), config=cfg.supervisor).start()
     last = [0.0]
 
@@ -163,15 +200,178 @@ def _record(spec: Any, plant_index: int, fixture: Path, stores: Path, log: Log) 
             states = {k: f"{v['state']} {v['last_error']}" for k, v in rig.status().items()}
             msg = f"demo devices did not come up: {states}"
             raise RuntimeError(msg)
-        req = SessionRequest(
-            kind="turntable",
-            plant_id=pspec.id,
-            genotype=pspec.genotype,
-            notes=spec.session.get("notes", "") or "phenorig demo (simulated)",
-        )
-        return Session(rig, cfg, req, on_progress=progress).run()
+        session = Session(rig, cfg, req, on_progress=progress)
+        if plants:
+            session.plan = _RowPlan(**asdict(session.plan), plants=tuple(plants))
+        return session.run()
     finally:
         rig.close()
+
+
+@dataclass(frozen=True)
+class _RowConfig(Config):
+    """The daemon config plus store-only sections (``platform``, ``sim``) the daemon has no schema
+    for yet; :meth:`to_dict` (what the session writes into the store) includes them."""
+
+    store_extra: Mapping[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**super().to_dict(), **json.loads(json.dumps(dict(self.store_extra)))}
+
+
+@dataclass(frozen=True)
+class _RowPlan(SessionPlan):
+    """A session plan whose store metadata lists the row's plants in row order (the analysis
+    names the plants it splits off the row by this list)."""
+
+    plants: tuple[str, ...] = ()
+
+    @property
+    def metadata(self) -> dict[str, Any]:  # type: ignore[override]
+        return {**super().metadata, "plants": list(self.plants)}
+
+
+def _write_row_fixtures(sim: Any, fixtures: Path, log: Log) -> dict[str, Path]:
+    """The row pass in the devices' own formats, each starting with ``LEAD_IN_S`` standing still."""
+    from phenorig.drivers.realsense_record import write_recording
+    from phenorig.sim.devformats import write_totalstation_transcript, write_vn100_transcript
+    from phenorig.sim.writers import device_time
+
+    spec, plan = sim.spec, sim.plan
+    fixtures.mkdir(parents=True, exist_ok=True)
+    paths = {"d435i": fixtures / "d435i.db3", "vn100": fixtures / "vn100.transcript", "totalstation": fixtures / "totalstation.transcript"}
+    for p in paths.values():
+        if p.exists():
+            p.unlink()
+    write_vn100_transcript(paths["vn100"], spec, lead_in_s=LEAD_IN_S)
+    # a robotic total station tracking the prism reports the local grid ($PTNL,PJK) only; a GNSS
+    # $GPGGA on the same line would interleave a second, differently referenced track
+    write_totalstation_transcript(paths["totalstation"], spec, lead_in_s=LEAD_IN_S, sentences=("PJK",))
+    n = len(plan.t_ns)
+    t_pass = device_time(plan.t_ns)
+    frames: list[tuple[int, np.ndarray, np.ndarray]] = []
+    t0 = time.monotonic()
+    n_lead = int(LEAD_IN_S * LEAD_IN_FPS)
+    for i, frame in sim.frames(2):
+        if i == 0:  # the still platform at the row's start: the first view, every 1/LEAD_IN_FPS s
+            for k in range(n_lead, 0, -1):
+                frames.append((int(t_pass[0]) - int(k * 1e9 / LEAD_IN_FPS), frame.color, frame.depth_raw))
+        frames.append((int(t_pass[i]), frame.color, frame.depth_raw))
+        if (i + 1) % max(1, n // 4) == 0 or i + 1 == n:
+            log(f"    rendered {i + 1}/{n} views of the pass ({time.monotonic() - t0:.0f} s)")
+    info = sim.sensor.info
+    # no camera IMU: the platform's attitude is the VN-100's; the D435i's own IMU polled at the
+    # frame rate from a real-time playback loses most samples (counted as device frame gaps)
+    write_recording(paths["d435i"], calibration=sim.sensor.calibration, frames=frames, fps=spec.rig.fps,
+                    serial=info.serial, name=info.model, firmware=info.firmware)
+    return paths
+
+
+def _record_row(spec: Any, sim: Any, paths: dict[str, Path], stores: Path, log: Log) -> Any:
+    """Record the row fixtures with the daemon's continuous session, every device replayed in real time."""
+    plan = sim.plan
+    pp = plan.params
+    pass_s = (int(plan.t_ns[-1]) - int(plan.t_ns[0])) / 1e9
+    store_extra = {
+        "platform": {"prism_lever_m": list(pp.prism_lever_m), "cam2platform": np.asarray(plan.cam2platform).tolist(), "site_axes": "ENU"},
+        "sim": spec.to_dict(),
+    }
+    base = from_dict(
+        {
+            "daemon": {"data_root": str(stores), "min_free_gb": 0.5},
+            "session": {"campaign": spec.session.get("campaign", "demo"), "operator": spec.session.get("operator", "")},
+            # a safety limit only: the session ends when the camera recording does
+            "continuous": {"speed_deg_s": 0.0, "duration_s": round(LEAD_IN_S + pass_s + 20.0, 1)},
+            "recorder": {"color_codec": spec.rig.color_codec},
+            "devices": {
+                "d435i": f"realsense+file://{paths['d435i']}?real_time=1&motion=0",
+                "vn100": f"replay+vectornav://{paths['vn100']}?rate=1",
+                "totalstation": f"replay+nmea-ts://{paths['totalstation']}?rate=1",
+            },
+        }
+    )
+    cfg = _RowConfig(**{f: getattr(base, f) for f in ("daemon", "session", "turntable", "continuous", "recorder", "supervisor", "devices")},
+                     source=base.source, store_extra=store_extra)
+    req = SessionRequest(
+        kind="continuous",
+        plant_id="row",
+        genotype=",".join(p.genotype for p in spec.plants if p.genotype),
+        notes=spec.session.get("notes", "") or "phenorig demo (simulated row pass)",
+    )
+    return _run_session(cfg, req, log, plants=tuple(p.id for p in spec.plants))
+
+
+def stream_host_ranges(store: str | Path) -> dict[str, tuple[int, int, int]]:
+    """(first, last host time ns, samples) of every non-empty stream of a store but events."""
+    from phenorig.store import SessionReader
+
+    r = SessionReader(store)
+    out = {}
+    for name in r.streams:
+        if name == "events":
+            continue
+        s = r.stream(name)
+        if len(s):
+            t = s["t_host_ns"][:]
+            out[name] = (int(t[0]), int(t[-1]), len(s))
+    return out
+
+
+def _run_row(spec: Any, out: Path, analyze: Callable[..., Any] | None, log: Log, keep_fixtures: bool) -> tuple[list[PlantOutcome], list[Path]]:
+    from phenorig.sim.writers import simulate_row, write_truth
+
+    ids = [p.id for p in spec.plants]
+    log(f"row pass over {len(ids)} plants ({', '.join(ids)}) at {spec.rig.speed_m_s} m/s: simulating")
+    t0 = time.monotonic()
+    sim = simulate_row(spec)
+    outcomes = []
+    for i, pspec in enumerate(spec.plants):
+        truth_dir = out / "truth" / pspec.id
+        if (truth_dir / "truth.json").exists():
+            shutil.rmtree(truth_dir)
+        oc = PlantOutcome(pspec.id)
+        oc.truth = write_truth(sim.models[i], truth_dir, {"plant2row": np.asarray(sim.plan.plant2row[i]).tolist()})
+        outcomes.append(oc)
+    fixtures = out / "fixtures" / "row"
+    paths = _write_row_fixtures(sim, fixtures, log)
+    t_sim = round(time.monotonic() - t0, 1)
+    log(f"  recording through the daemon's continuous session: d435i=realsense+file://{paths['d435i'].name}?real_time=1, "
+        f"vn100=replay+vectornav://{paths['vn100'].name}?rate=1, totalstation=replay+nmea-ts://{paths['totalstation'].name}?rate=1")
+    t0 = time.monotonic()
+    res = _record_row(spec, sim, paths, out / "stores", log)
+    t_rec = round(time.monotonic() - t0, 1)
+    frames = int(res.streams.get("cameras/d435i", {}).get("written", 0))
+    dropped = sum(int(s.get("dropped_total", 0)) for s in res.streams.values())
+    log(f"  store {res.path}: {res.status}, {frames} framesets, {dropped} dropped")
+    ranges = stream_host_ranges(res.path)
+    if ranges:
+        origin = min(a for a, _b, _n in ranges.values())
+        for name, (a, b, k) in sorted(ranges.items()):
+            log(f"    {name:28s} {k:6d} samples, host time {(a - origin) / 1e9:6.2f} .. {(b - origin) / 1e9:6.2f} s")
+    if not keep_fixtures:
+        shutil.rmtree(fixtures, ignore_errors=True)
+    for oc in outcomes:
+        oc.store, oc.record_status, oc.record_reason = res.path, res.status, res.reason
+        oc.frames, oc.dropped = frames, dropped
+        oc.timings_s = {"simulate": t_sim, "record": t_rec}
+    if analyze is None:
+        for oc in outcomes:
+            oc.analysis_status = "not available"
+        return outcomes, []
+    log("  analysing the recorded store (poses from total station + IMU, row split, segmentation, traits)")
+    t0 = time.monotonic()
+    adir = out / "analysis" / "row"
+    ares = analyze(res.path, adir)
+    t_an = round(time.monotonic() - t0, 1)
+    found = {p.plant_id: p for p in ares.plants}
+    for oc in outcomes:
+        oc.timings_s["analyse"] = t_an
+        p = found.get(oc.plant_id)
+        oc.analysis_status = ares.status if p is not None else f"{ares.status}; plant not found in the row"
+        if p is not None:
+            oc.traits = {name: getattr(p, name, math.nan) for name in TRAITS}
+    log(f"  analysis: {ares.status} ({t_an:.0f} s)" + (f"; problems: {'; '.join(ares.problems)}" if ares.problems else ""))
+    return outcomes, [adir]
 
 
 def _fmt(v: Any) -> str:
@@ -221,12 +421,13 @@ def run_demo(spec_path: str | Path | None, out_dir: str | Path, *, log: Log = pr
 
     t_start = time.monotonic()
     spec = load_demo_spec(spec_path)
-    if spec.rig.kind != "turntable":
+    if spec.rig.kind not in ("turntable", "row"):
         from phenorig.daemon.errors import SessionError
 
         msg = (
-            f"the demo records step-and-shoot turntable specs through the daemon; this spec's rig kind is "
-            f"{spec.rig.kind!r}. Use `[rig] kind = \"turntable\"`, or write a simulated store directly with the simulator"
+            f"the demo records step-and-shoot turntable and row specs through the daemon; this spec's rig kind is "
+            f"{spec.rig.kind!r}. Use `[rig] kind = \"turntable\"` or `\"row\"`, or write a simulated store directly "
+            "with the simulator"
         )
         raise SessionError(msg, reason="unsupported spec")
     out = Path(out_dir)
@@ -235,7 +436,11 @@ def run_demo(spec_path: str | Path | None, out_dir: str | Path, *, log: Log = pr
     outcomes: list[PlantOutcome] = []
     traits_parts: list[Path] = []
     leaves_parts: list[Path] = []
-    for i, pspec in enumerate(spec.plants):
+    if spec.rig.kind == "row":
+        outcomes, adirs = _run_row(spec, out, analyze, log, keep_fixtures)
+        traits_parts = [d / "traits.csv" for d in adirs]
+        leaves_parts = [d / "leaves.csv" for d in adirs]
+    for i, pspec in enumerate(spec.plants if spec.rig.kind == "turntable" else ()):
         oc = PlantOutcome(pspec.id)
         log(f"[{i + 1}/{len(spec.plants)}] plant {pspec.id} ({pspec.species}, {pspec.leaves} leaves): simulating {spec.rig.views} views")
         t0 = time.monotonic()

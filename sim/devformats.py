@@ -160,8 +160,19 @@ def _row_attitude_ned(plan: RowPlan, t: np.ndarray, rng: np.random.Generator, no
     return {"ypr": ypr, "accel": acc * flip, "gyro": gyr * flip, "mag": mag}
 
 
-def write_vn100_transcript(path: str | Path, spec: SimSpec, *, max_s: float | None = None) -> dict[str, Any]:
-    """``$VNYMR`` at ``rig.imu_rate_hz`` (one of the VN-100's async rates) during a row pass."""
+def _lead_in(t: np.ndarray, lead_in_s: float, period_ns: int) -> tuple[np.ndarray, int]:
+    """Sample times with ``lead_in_s`` of standing still before the pass: (all times, lead-in count)."""
+    n = int(round(lead_in_s * 1e9 / period_ns)) if lead_in_s > 0 else 0
+    before = int(t[0]) - period_ns * np.arange(n, 0, -1, dtype=np.int64)
+    return np.concatenate([before, t]), n
+
+
+def write_vn100_transcript(path: str | Path, spec: SimSpec, *, max_s: float | None = None,
+                           lead_in_s: float = 0.0) -> dict[str, Any]:
+    """``$VNYMR`` at ``rig.imu_rate_hz`` (one of the VN-100's async rates) during a row pass.
+
+    ``lead_in_s``: the platform stands at the start of the row that long before it drives off
+    (the pass's first sample held), as when an operator starts recording before the pass."""
     from phenorig.drivers.transports import FROM_DEVICE, TranscriptWriter
     from phenorig.drivers.vectornav import ASYNC_RATES, encode_vnymr
 
@@ -174,18 +185,24 @@ def write_vn100_transcript(path: str | Path, spec: SimSpec, *, max_s: float | No
     t1 = int(plan.t_ns[-1]) if max_s is None else int(plan.t_ns[0] + max_s * 1e9)
     t = np.arange(int(plan.t_ns[0]), t1 + 1, int(1e9 / rate), dtype=np.int64)
     s = _row_attitude_ned(plan, t, np.random.default_rng([spec.rig.seed, 10]), spec.rig.noise_scale)
+    t, lead = _lead_in(t, lead_in_s, int(1e9 / rate))
     records = []
     with TranscriptWriter(path) as w:
         for i, ti in enumerate(t):
-            line = encode_vnymr(tuple(s["ypr"][i]), tuple(s["mag"][i]), tuple(s["accel"][i]), tuple(s["gyro"][i]))
+            k = max(0, i - lead)
+            gyro = tuple(s["gyro"][k]) if i >= lead else (0.0, 0.0, 0.0)
+            line = encode_vnymr(tuple(s["ypr"][k]), tuple(s["mag"][k]), tuple(s["accel"][k]), gyro)
             w.write(int(ti), line, FROM_DEVICE)
-            records.append({"t_host_ns": int(ti), "ypr_deg": [round(float(v), 3) for v in s["ypr"][i]]})
+            records.append({"t_host_ns": int(ti), "ypr_deg": [round(float(v), 3) for v in s["ypr"][k]]})
     return {"rate_hz": rate, "records": records}
 
 
 def write_totalstation_transcript(path: str | Path, spec: SimSpec, *, max_s: float | None = None,
-                                  sentences: tuple[str, ...] = ("PJK", "GGA")) -> dict[str, Any]:
-    """The SPS930's NMEA stream (prism at 20 Hz): ``$PTNL,PJK`` local grid + ``$GPGGA`` geodetic."""
+                                  sentences: tuple[str, ...] = ("PJK", "GGA"), lead_in_s: float = 0.0) -> dict[str, Any]:
+    """The SPS930's NMEA stream (prism at 20 Hz): ``$PTNL,PJK`` local grid + ``$GPGGA`` geodetic.
+
+    ``lead_in_s``: the prism stands at its start position that long before the pass (see
+    :func:`write_vn100_transcript`)."""
     from phenorig.drivers.fakes.totalstation import DATE, ORIGIN
     from phenorig.drivers.nmea import encode_gga, encode_pjk
     from phenorig.drivers.transports import FROM_DEVICE, TranscriptWriter
@@ -196,7 +213,8 @@ def write_totalstation_transcript(path: str | Path, spec: SimSpec, *, max_s: flo
     pp = plan.params
     t1 = int(plan.t_ns[-1]) if max_s is None else int(plan.t_ns[0] + max_s * 1e9)
     t = np.arange(int(plan.t_ns[0]), t1 + 1, int(1e9 / pp.total_station_hz), dtype=np.int64)
-    prism = plan.platform2row(t) @ np.array([*pp.prism_lever_m, 1.0])
+    t, lead = _lead_in(t, lead_in_s, int(1e9 / pp.total_station_hz))
+    prism = plan.platform2row(np.maximum(t, t[lead])) @ np.array([*pp.prism_lever_m, 1.0])
     rng = np.random.default_rng([spec.rig.seed, 11])
     site = (prism @ _site_transform().T)[:, :3] + rng.normal(0, pp.total_station_sigma_m, (len(t), 3)) * spec.rig.noise_scale
     tod0 = 36000.0

@@ -91,14 +91,35 @@ IMU_FIELDS = ("quat_wxyz", "ypr_deg", "yaw_deg", "pitch_deg", "roll_deg")
 TS_FIELDS = (("x_m", "y_m", "z_m"), ("easting_m", "northing_m", "elevation_m"))
 
 
-def imu_rotations(fields: dict[str, np.ndarray]) -> Rotation:
-    """Body -> world attitudes from an IMU stream's ``quat_wxyz``, ``ypr_deg`` (3-vector) or
-    ``yaw_deg`` / ``pitch_deg`` / ``roll_deg`` fields (R = Rz(yaw) Ry(pitch) Rx(roll))."""
+#: ENU world <- NED world, and FRD body <- FLU body (both are their own inverses)
+_ENU_FROM_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+_FRD_FROM_FLU = np.diag([1.0, -1.0, -1.0])
+
+
+def ned_to_enu(r_ned: Rotation) -> Rotation:
+    """An aerospace attitude (FRD body -> NED world, heading clockwise from north, as the VN-100
+    and most IMUs report it) as FLU body -> ENU world, the z-up frame the rest of the platform
+    pipeline uses. Equivalent to yaw = 90 deg - heading, pitch = -pitch, roll = roll."""
+    return Rotation.from_matrix(_ENU_FROM_NED @ r_ned.as_matrix() @ _FRD_FROM_FLU)
+
+
+def imu_rotations(fields: dict[str, np.ndarray], attitude_frame: str = "NED") -> Rotation:
+    """Body -> world (FLU -> ENU) attitudes from an IMU stream.
+
+    ``ypr_deg`` (3-vector) is what the IMU drivers record: the device's own yaw, pitch, roll with
+    R = Rz(yaw) Ry(pitch) Rx(roll); ``attitude_frame`` "NED" (the default: VN-100 heading from north,
+    FRD body) is converted, "ENU" taken as it is. ``yaw_deg`` / ``pitch_deg`` / ``roll_deg`` fields
+    and ``quat_wxyz`` are taken as FLU -> ENU already."""
     if "quat_wxyz" in fields:
         q = np.asarray(fields["quat_wxyz"], float)
         return Rotation.from_quat(q[:, [1, 2, 3, 0]])
     if "ypr_deg" in fields:
-        return Rotation.from_euler("ZYX", np.asarray(fields["ypr_deg"], float), degrees=True)
+        r = Rotation.from_euler("ZYX", np.asarray(fields["ypr_deg"], float), degrees=True)
+        frame = attitude_frame.upper()
+        if frame not in ("NED", "ENU"):
+            msg = f"IMU attitude_frame {attitude_frame!r} is not NED or ENU; set the imu stream's attitude_frame attribute"
+            raise PoseStreamError(msg)
+        return ned_to_enu(r) if frame == "NED" else r
     if all(f in fields for f in ("yaw_deg", "pitch_deg", "roll_deg")):
         ypr = np.stack([fields["yaw_deg"], fields["pitch_deg"], fields["roll_deg"]], axis=1).astype(float)
         return Rotation.from_euler("ZYX", ypr, degrees=True)

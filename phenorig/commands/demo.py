@@ -1,4 +1,4 @@
-"""``phenorig demo``: a simulated greenhouse turntable session, recorded through the daemon, analysed."""
+"""``phenorig demo``: a simulated turntable session or row pass, recorded through the daemon, analysed."""
 
 from __future__ import annotations
 
@@ -8,13 +8,13 @@ import tempfile
 import time
 
 NAME = "demo"
-HELP = "simulate a turntable session of a synthetic maize plant, record it with the daemon code, analyse it, compare with truth"
+HELP = "simulate a turntable session or a row pass (--spec), record it with the daemon code, analyse it, compare with truth"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--spec", default=None, help="simulator spec TOML (default: one maize plant, 36 views, D435i 640x480)")
+    parser.add_argument("--spec", default=None, help="simulator spec TOML, [rig] kind turntable or row (default: one maize plant, 36 views, D435i 640x480)")
     parser.add_argument("--out", default=None, help="output directory (default: a new directory under /tmp)")
-    parser.add_argument("--no-fixtures", action="store_true", help="delete the intermediate .db3 recordings afterwards")
+    parser.add_argument("--no-fixtures", action="store_true", help="delete the intermediate device recordings (.db3, transcripts) afterwards")
 
 
 def run(args: argparse.Namespace) -> int:

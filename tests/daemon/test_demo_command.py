@@ -50,11 +50,11 @@ def test_demo_records_through_the_session_and_says_when_analysis_is_missing(tmp_
 
 
 def test_unsupported_rig_kind_is_refused_plainly(tmp_path):
-    spec = tmp_path / "row.toml"
-    spec.write_text(SPEC.replace('kind = "turntable"', 'kind = "row"'))
+    spec = tmp_path / "continuous.toml"
+    spec.write_text(SPEC.replace('kind = "turntable"', 'kind = "turntable-continuous"'))
     from phenorig.daemon.errors import SessionError
 
-    with pytest.raises(SessionError, match="step-and-shoot turntable"):
+    with pytest.raises(SessionError, match="step-and-shoot turntable and row"):
         demo.run_demo(spec, tmp_path / "o", log=lambda m: None)
 
 
