@@ -51,6 +51,13 @@ COLOR_FILTERS = ("auto", "none", "table1", "g_minus_r", "exg_otsu")
 class ReconstructParams:
     """Every knob of :func:`reconstruct_session`, with the papers' defaults where they give one.
 
+    ``stride`` (deproject every Nth pixel) is a spacing, not a pixel count: every 2nd pixel of a
+    1280x720 D435i (fx ~ 640) is 2.3 mm apart at 0.75 m, ample after fusing 36 views, but every
+    2nd pixel of the Kinect v2's fixed 512x424 depth (fx 365) or a 640x480 D435i (fx ~ 383) is
+    4-5.5 mm apart: a small plant then keeps ~20 points per view above the soil, colored ICP finds
+    no correspondences and the radius filter strips the leaves. ``None`` picks the stride from the
+    depth intrinsics (:func:`auto_stride`).
+
     ``ror_radius_m``: seed 003's 12 neighbours in 2 mm assume its full-density D435i cloud; after the
     1 mm voxel grid a surface holds ~12 points in a 2 mm ball only where it is perfectly sampled
     (thin leaves seen from few views are not), so we count 12 in 5 mm.
@@ -59,7 +66,8 @@ class ReconstructParams:
     camera: str | None = None
     calibration_store: str | None = None  # a ChArUco calibration session of the plate
     charuco: CharucoBoard | None = None  # None: from the calibration session's / this session's config
-    stride: int = 2  # deproject every 2nd pixel: 1.6 mm spacing at 0.75 m, ample after fusing 36 views
+    stride: int | None = None  # None: auto_stride() from the depth camera's focal length
+    stride_spacing_m: float = 0.0025  # auto stride: the coarsest pixel step whose spacing at 0.75 m stays below this
     depth_range_m: tuple[float, float] = (0.2, 1.6)
     edge_jump_rel: float | None = 0.03
     view_voxel_m: float = 0.0015
@@ -158,8 +166,19 @@ def _charuco_axis(store: str, params: ReconstructParams) -> TurntableAxis:
     return calibrate_axis_charuco(images, list(cal.angles_deg), K, dist, board)  # type: ignore[arg-type]
 
 
+def auto_stride(depth_fx_px: float, spacing_m: float = 0.0025, distance_m: float = 0.75) -> int:
+    """The largest pixel step whose sample spacing at ``distance_m`` (the rigs' working distance)
+    stays <= ``spacing_m``; 1 for low-resolution depth (Kinect v2, 640x480 D435i), 2 for 1280x720."""
+    pitch = distance_m / max(float(depth_fx_px), 1e-9)
+    return max(1, int(spacing_m / pitch))
+
+
+def effective_stride(params: ReconstructParams, sess: Session) -> int:
+    return int(params.stride) if params.stride is not None else auto_stride(sess.model.depth.fx, params.stride_spacing_m)
+
+
 def _read_views(sess: Session, ks: list[int], params: ReconstructParams, timer: _Timer) -> tuple[list[o3d.geometry.PointCloud], list[dict[str, Any]]]:
-    dp = DeprojectParams(depth_range_m=params.depth_range_m, stride=params.stride, edge_jump_rel=params.edge_jump_rel)
+    dp = DeprojectParams(depth_range_m=params.depth_range_m, stride=effective_stride(params, sess), edge_jump_rel=params.edge_jump_rel)
     clouds, infos = [], []
     for k in ks:
         v = sess.view(k)
@@ -222,18 +241,68 @@ def _refit(plane: Plane, pts: np.ndarray, threshold: float) -> Plane:
     return Plane(float(n[0]), float(n[1]), float(n[2]), float(-n @ c))
 
 
+def _lowest_surface_z(pts: np.ndarray, radius: float, bin_m: float = 0.002, frac: float = 0.25) -> float | None:
+    """Height of the lowest dense surface near the turntable axis (z of a tt-frame cloud).
+
+    Within ``radius`` of the axis nothing below the soil is visible (the pot hides the plate and its
+    own inside; ``radius`` stays inside the pot's foot so its tapered outer wall is excluded), and the
+    plant stands above it: the soil is the first height bin holding >= ``frac`` of the fullest bin,
+    followed up to its local peak. Sparse flying pixels below the soil stay under ``frac``."""
+    near = pts[np.hypot(pts[:, 0], pts[:, 1]) < radius]
+    if len(near) < 50:
+        return None
+    z = near[:, 2]
+    edges = np.arange(z.min(), z.max() + 2 * bin_m, bin_m)
+    if len(edges) < 2:
+        return float(np.median(z))
+    h = np.convolve(np.histogram(z, bins=edges)[0], np.ones(3) / 3.0, mode="same")
+    k = int(np.argmax(h >= frac * h.max()))
+    while k + 1 < len(h) and h[k + 1] >= h[k]:
+        k += 1
+    return float(0.5 * (edges[k] + edges[k + 1]))
+
+
+def _soil_near_axis(pts: np.ndarray, params: ReconstructParams, log: list[dict[str, Any]]) -> Plane | None:
+    """Turntable soil plane from the lowest dense surface near the axis (:func:`_lowest_surface_z`),
+    fitted by RANSAC + least squares to the near-axis points of a slab about it; None when the soil
+    is not visible there (the plant hides it) or no horizontal plane fits."""
+    r = params.soil_axis_radius_m
+    z0 = _lowest_surface_z(pts, r)
+    if z0 is None:
+        return None
+    near = pts[(np.hypot(pts[:, 0], pts[:, 1]) < r) & (np.abs(pts[:, 2] - z0) < max(4 * params.soil_threshold_m, 0.012))]
+    if len(near) < 50:
+        return None
+    o3d.utility.random.seed(0)
+    model, inl = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(near)).segment_plane(params.soil_threshold_m, 3, 500)
+    plane = Plane(*(float(v) for v in model))
+    plane = plane if plane.c >= 0 else plane.flipped()
+    ok = plane.c >= np.cos(np.radians(25.0)) and len(inl) >= 50
+    log.append({"method": "near_axis", "z_m": round(z0, 4), "inliers": len(inl), "candidate": bool(ok)})
+    return _refit(plane, near, params.soil_threshold_m) if ok else None
+
+
 def _soil_plane(scene: o3d.geometry.PointCloud, params: ReconstructParams, turntable: bool, log: list[dict[str, Any]]) -> Plane:
     """The soil (turntable) or ground (platform) plane of a z-up scene.
 
     Platform: the largest horizontal plane (seed 002 / 003 / 004 RANSAC). Turntable: a pot's soil
     is a small disc above the larger plate and table, so "largest" is wrong (seed 002 §4 warns the
-    same); the soil is the highest horizontal plane whose inliers form a filled disc (not the pot's
-    rim ring, not a leaf) centred within ``soil_axis_radius_m`` of the axis.
+    same). First choice: the lowest dense surface within ``soil_axis_radius_m`` of the axis
+    (:func:`_soil_near_axis`). RANSAC over the whole scene is only the fallback (the plant hides the
+    soil near the axis): the highest horizontal plane whose inliers form a filled disc centred on
+    the axis. It is the fallback because it fails on the cases the first choice handles: a noisy
+    plate yields several slices that use up the plane budget before the soil is found (the plate
+    is taken for the soil and the pot kept), and a noisy soil's upper tail with the pot rim is a
+    "plane" 1 cm above the soil.
     """
     pts = np.asarray(scene.points)
     if len(pts) < 200:
         msg = f"only {len(pts)} points left before the soil-plane fit; check the depth range and crop parameters"
         raise RegistrationError(msg)
+    if turntable:
+        near = _soil_near_axis(pts, params, log)
+        if near is not None:
+            return near
     coarse = scene.voxel_down_sample(max(0.005, params.soil_threshold_m))
     cands = _horizontal_planes(coarse, params.soil_threshold_m)
     if not turntable:
@@ -375,7 +444,8 @@ def _platform_poses(sess: Session, params: ReconstructParams, report: dict[str, 
         if imu_names:
             imu = r.stream(imu_names[0])
             imu_t = imu.t_host_ns
-            imu_rot = plat.imu_rotations({f: imu[f][:] for f in imu.fields if f in plat.IMU_FIELDS})
+            imu_rot = plat.imu_rotations({f: imu[f][:] for f in imu.fields if f in plat.IMU_FIELDS},
+                                         str(imu.attrs.get("attitude_frame", "NED")))
         config = {"platform": params.platform} if params.platform else sess.config
         geom = plat.PlatformGeometry.from_config(config)
         # the mount is the depth camera's (the sensor's reference frame); our views are colour-frame
@@ -483,6 +553,7 @@ def reconstruct_session(store_path: str | Path, params: ReconstructParams = Reco
         "frames": sess.info.get("frames"),
         "params": params.to_dict(),
     }
+    report["stride"] = effective_stride(params, sess)
     turntable = sess.angles_deg is not None
     report["rig"] = "turntable" if turntable else "platform"
     if turntable and len(sess) < params.min_views:

@@ -31,9 +31,26 @@ class RegistrationParams:
     The initial poses are a prior (turntable: encoder angles, 0.03 deg class; platform: total
     station + IMU). Pairwise ICP on noisy RGB-D views of a thin plant is *less* precise than that
     prior (bench/reconstruct.py measures both), so an edge whose ICP result agrees with the prior
-    within ``agree_m`` (centroid displacement) and ``agree_deg`` confirms it and enters the graph
-    with the prior's transform; only disagreeing edges (a slipped stop, a bumped pot, a pose-stream
-    glitch) carry their ICP transform, and the graph redistributes them.
+    confirms it and enters the graph with the prior's transform; only disagreeing edges (a slipped
+    stop, a bumped pot, a pose-stream glitch) carry their ICP transform, and the graph redistributes
+    them. "Agrees" is measured where it matters, on the points: the RMS displacement of the source
+    view's points between the prior and ICP is <= ``agree_m``. (A centroid displacement + angle test
+    is scale-blind: on a small plant, ~800 points, colored ICP turns the view 4-10 deg about its own
+    centroid, i.e. a few mm at the leaf tips, well inside the noise; such edges used to enter the
+    graph as "disagreeing" certain odometry and the chain drifted by up to 70 deg, smearing the pot
+    over the plate.) ``agree_deg`` still bounds the rotation of an agreeing edge.
+
+    An edge whose ICP result fails a gate still confirms the prior when the prior itself explains
+    the data: at the initial transform the pair passes the fitness / RMSE gates. Sparse, noisy views (Kinect v2 of a 13 cm seedling: ~100 points above
+    the soil per view) give ICP too little to hold on to; it wanders off by 10-20 deg and, without
+    this test, failed the correction gate, so 34 of 36 views were dropped although their encoder
+    poses fitted. (An ICP result that passes the gates is never overridden this way: a slipped
+    stop still fits "well enough" at the prior on dense flat surfaces, and ICP is what sees it.)
+
+    A slipped stop or a bumped pot is an event at one or two stops. When more than
+    ``max_disagree_fraction`` of the passing edges disagree with the prior, the prior has not slipped
+    everywhere: ICP is what fails (a seedling's ~800 points per view; half of its edges disagreed
+    and the graph doubled its projected leaf area), and the prior poses are kept.
     """
 
     voxel_size: float = 0.004
@@ -47,8 +64,9 @@ class RegistrationParams:
     neighbour_span: int = 1
     loop_closure: bool = True
     edge_prune_threshold: float = 0.25
-    agree_m: float = 0.008
-    agree_deg: float = 2.0
+    agree_m: float = 0.008  # RMS point displacement, prior vs ICP
+    agree_deg: float = 15.0
+    max_disagree_fraction: float = 0.25
 
 
 @dataclass
@@ -93,6 +111,17 @@ def _correction(init: np.ndarray, T: np.ndarray, centroid: np.ndarray) -> tuple[
     ang = float(np.degrees(np.arccos(np.clip((np.trace(D[:3, :3]) - 1) / 2, -1, 1))))
     c = np.r_[centroid, 1.0]
     return float(np.linalg.norm((T @ c - init @ c)[:3])), ang
+
+
+def rms_displacement(init: np.ndarray, T: np.ndarray, points: np.ndarray, max_points: int = 4000) -> float:
+    """RMS distance (m) each source point moves between the transforms ``init`` and ``T``."""
+    p = np.asarray(points, float)
+    if len(p) == 0:
+        return 0.0
+    if len(p) > max_points:
+        p = p[:: int(np.ceil(len(p) / max_points))]
+    d = p @ (T[:3, :3] - init[:3, :3]).T + (T[:3, 3] - init[:3, 3])
+    return float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
 
 
 def colored_icp(
@@ -176,6 +205,19 @@ def optimise_pose_graph(
     return [np.asarray(node.pose) for node in graph.nodes]
 
 
+def _prior_edge(source: o3d.geometry.PointCloud, target: o3d.geometry.PointCloud, init: np.ndarray,
+                params: RegistrationParams, s: int, t: int) -> Edge | None:
+    """The edge at the prior transform when it passes the fitness / RMSE gates there, else None."""
+    if len(source.points) < 10 or len(target.points) < 10:
+        return None
+    v = params.voxel_size
+    ev = reg.evaluate_registration(source, target, v * params.max_rmse_voxels * 1.5, init)
+    if ev.fitness < params.min_fitness or ev.inlier_rmse > params.max_rmse_voxels * v:
+        return None
+    info = reg.get_information_matrix_from_point_clouds(source, target, 1.5 * v * params.levels[-1], init)
+    return Edge(s, t, np.asarray(init), info, float(ev.fitness), float(ev.inlier_rmse), True, "", 0.0, True)
+
+
 def register_views(
     clouds: list[o3d.geometry.PointCloud],
     init_poses: list[np.ndarray],
@@ -190,15 +232,23 @@ def register_views(
     for s, t in graph_pairs(len(clouds), params.neighbour_span, params.loop_closure, closed):
         init = np.linalg.inv(init_poses[t]) @ init_poses[s]
         e = colored_icp(clouds[s], clouds[t], init, params, s, t)
-        if e.ok:
-            dev, ang = _correction(init, e.transformation, np.asarray(clouds[s].points).mean(axis=0))
-            e.deviation_m = dev
-            if dev <= params.agree_m and ang <= params.agree_deg:
+        prior = None if e.ok else _prior_edge(clouds[s], clouds[t], init, params, s, t)
+        if prior is not None:
+            prior.reason = f"ICP rejected ({e.reason}); the prior fits"
+            e = prior
+        elif e.ok:
+            pts = np.asarray(clouds[s].points)
+            _, ang = _correction(init, e.transformation, pts.mean(axis=0))
+            e.deviation_m = rms_displacement(init, np.asarray(e.transformation), pts)
+            if e.deviation_m <= params.agree_m and ang <= params.agree_deg:
                 e.agrees = True
                 e.transformation = init
         edges.append(e)
     if all(e.agrees or not e.ok for e in edges):
         return [np.asarray(p) for p in init_poses], edges  # the prior is confirmed everywhere
+    ok = [e for e in edges if e.ok]
+    if sum(not e.agrees for e in ok) > params.max_disagree_fraction * len(ok):
+        return [np.asarray(p) for p in init_poses], edges  # ICP disagrees everywhere: it, not the prior, fails
     return optimise_pose_graph(init_poses, edges, params), edges
 
 

@@ -32,6 +32,7 @@ class RowParams:
     voxel_m: float = 0.003  # seed 003 down-samples before clustering
     soil_tolerance_m: float = 0.003
     foot_height_m: float = 0.02  # slab above the ground where stems are looked for
+    max_foot_height_m: float = 0.08  # raised up to this when fewer feet than plants are seen
     foot_cluster_m: float = 0.012
     min_foot_points: int = 5
     min_spacing_m: float = 0.05  # feet closer than this are one plant
@@ -66,9 +67,25 @@ def _row_direction(xy: np.ndarray) -> np.ndarray:
     return d if d[0] >= 0 else -d
 
 
-def _feet(v: np.ndarray, params: RowParams) -> list[np.ndarray]:
+def _feet(v: np.ndarray, params: RowParams, expected: int | None = None) -> list[np.ndarray]:
+    """Stem feet, biggest first. With ``expected`` plants and fewer feet found in the ground slab,
+    the slab is raised step by step (up to ``max_foot_height_m``) and the new clusters far enough
+    from every kept foot are added, biggest first, until ``expected`` are found: under a top-down
+    camera a tall plant's leaves hide its stem's lowest centimetres (the 6-7 leaf maize of a
+    simulated row showed no point below 3 cm), but the stem shows a little higher."""
+    kept = _feet_in_slab(v, params, params.foot_height_m, [])
+    h = params.foot_height_m
+    while expected is not None and len(kept) < expected and h < params.max_foot_height_m - 1e-9:
+        h = min(h + params.foot_height_m, params.max_foot_height_m)
+        kept = _feet_in_slab(v, params, h, kept, limit=expected)
+    return [k[1] for k in kept]
+
+
+def _feet_in_slab(v: np.ndarray, params: RowParams, height: float, kept: list[tuple[np.ndarray, np.ndarray]],
+                  limit: int | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+    kept = list(kept)
     z = v[:, 2]
-    slab = (z >= params.soil_tolerance_m) & (z < params.soil_tolerance_m + params.foot_height_m)
+    slab = (z >= params.soil_tolerance_m) & (z < params.soil_tolerance_m + height)
     comp = radius_components(v[:, :2], params.foot_cluster_m, slab) if slab.any() else np.full(len(v), -1)
     feet = []
     for c in np.unique(comp[comp >= 0]):
@@ -76,11 +93,12 @@ def _feet(v: np.ndarray, params: RowParams) -> list[np.ndarray]:
         if sel.sum() >= params.min_foot_points:
             feet.append((int(sel.sum()), np.median(v[sel, :2], axis=0), np.flatnonzero(sel)))
     feet.sort(key=lambda f: -f[0])
-    kept: list[tuple[np.ndarray, np.ndarray]] = []
     for _, xy, idx in feet:  # biggest first; drop feet too close to a kept one
+        if limit is not None and len(kept) >= limit:
+            break
         if all(np.linalg.norm(xy - k[0]) >= params.min_spacing_m for k in kept):
             kept.append((xy, idx))
-    return [k[1] for k in kept]
+    return kept
 
 
 def _density_bbox(v: np.ndarray, along: np.ndarray, params: RowParams) -> np.ndarray:
@@ -124,7 +142,7 @@ def split_row(points: np.ndarray, plant_ids: list[str] | None = None, params: Ro
     expected = len(plant_ids) if plant_ids else None
     lab = None
     if method == "stem_geodesic":
-        feet = _feet(v, params)
+        feet = _feet(v, params, expected)
         if len(feet) == 0 or (expected is not None and len(feet) < expected):
             problems.append(f"found {len(feet)} stem feet for {expected} plants; fell back to density_bbox (seed 003)")
             method = "density_bbox"

@@ -21,7 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--calibration", default=None, metavar="STORE", help="ChArUco turntable calibration session")
     parser.add_argument("--charuco", default=None, metavar="NX,NY,SQUARE_M,MARKER_M,DICT",
                         help="plate board, e.g. 8,8,0.05,0.037,DICT_4X4_50 (default: from the calibration session's config)")
-    parser.add_argument("--stride", type=int, default=None, help="deproject every Nth pixel (default 2)")
+    parser.add_argument("--stride", type=int, default=None, help="deproject every Nth pixel (default: from the depth focal length, 2 at 1280x720, 1 for Kinect v2 / 640x480)")
     parser.add_argument("--voxel", type=float, default=None, help="output voxel size in m (default 0.001, seed 003)")
     parser.add_argument("--reg-voxel", type=float, default=None, help="registration voxel in m (default 0.004)")
     parser.add_argument("--no-refine", action="store_true", help="skip colored ICP: poses from angles / pose streams only")
