@@ -23,33 +23,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from phenorig.analysis.columns import LEAF_COLUMNS, TRAIT_COLUMNS
 from phenorig.analysis.errors import AnalysisError
 
-#: traits.csv columns, one row per plant (ARCHITECTURE.md "Outputs")
-TRAIT_COLUMNS = (
-    "plant_id",
-    "session_id",
-    "height_m",
-    "stem_diameter_m",
-    "stem_height_m",
-    "canopy_breadth_m",
-    "max_canopy_area_m2",
-    "convex_hull_volume_m3",
-    "projected_area_m2",
-    "leaf_count",
-    "total_leaf_area_m2",
-    "mean_leaf_inclination_deg",
-)
-#: leaves.csv columns, one row per leaf, bottom-up (ARCHITECTURE.md "Outputs")
-LEAF_COLUMNS = (
-    "plant_id",
-    "leaf_index",
-    "length_m",
-    "max_width_m",
-    "area_m2",
-    "inclination_deg",
-    "azimuth_deg",
-)
 #: meaning of the ``label`` property of an organ-labelled cloud
 LABEL_NAMES = {0: "scene", 1: "stem"}  # >= 2: leaf (label - 1)
 

@@ -52,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+from phenorig.analysis.columns import PLANT_TRAIT_NAMES
 from phenorig.daemon.config import Config, from_dict
 from phenorig.daemon.session import Session, SessionPlan, SessionRequest
 from phenorig.daemon.supervisor import Rig
@@ -72,18 +73,7 @@ DEFAULT_SPEC: dict[str, Any] = {
 }
 
 #: traits compared with the simulator's truth.json (ARCHITECTURE.md, Outputs)
-TRAITS = (
-    "height_m",
-    "stem_diameter_m",
-    "stem_height_m",
-    "canopy_breadth_m",
-    "max_canopy_area_m2",
-    "convex_hull_volume_m3",
-    "projected_area_m2",
-    "leaf_count",
-    "total_leaf_area_m2",
-    "mean_leaf_inclination_deg",
-)
+TRAITS = PLANT_TRAIT_NAMES
 
 Log = Callable[[str], None]
 

@@ -14,22 +14,9 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+from phenorig.analysis.columns import LEAF_COLUMNS, TRAIT_COLUMNS
 from phenorig.analysis.traits.plant import PlantTraits
 
-TRAIT_COLUMNS = (
-    "plant_id",
-    "session_id",
-    "height_m",
-    "stem_diameter_m",
-    "stem_height_m",
-    "canopy_breadth_m",
-    "max_canopy_area_m2",
-    "convex_hull_volume_m3",
-    "projected_area_m2",
-    "leaf_count",
-    "total_leaf_area_m2",
-    "mean_leaf_inclination_deg",
-)
 TRAIT_EXTRAS = (
     "height_zrange_m",
     "height_sphere_m",
@@ -40,7 +27,6 @@ TRAIT_EXTRAS = (
     "n_points",
     "status",
 )
-LEAF_COLUMNS = ("plant_id", "leaf_index", "length_m", "max_width_m", "area_m2", "inclination_deg", "azimuth_deg")
 LEAF_EXTRAS = ("area_lxw_m2", "area_075lxw_m2", "insertion_height_m", "session_id")
 
 
