@@ -15,7 +15,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from phenorig.drivers.base import Device
-from phenorig.drivers.errors import DeviceInitError, DeviceTimeoutError
+from phenorig.drivers.errors import DeviceDisconnectedError, DeviceInitError, DeviceTimeoutError
 
 #: distortion models, named as librealsense names them (rs.distortion.*)
 DISTORTION_MODELS = ("none", "brown_conrady", "modified_brown_conrady", "inverse_brown_conrady", "kannala_brandt4")
@@ -259,6 +259,31 @@ class Camera(Device):
         out = super().stats()
         out.setdefault("drops", 0)
         return out
+
+    def _reopen(self, what: str, *, attempts: int, backoff_s: float) -> None:
+        """The retry loop of every camera's ``reconnect()``: ``_open()`` and ``start()`` until they
+        succeed, the back-off doubling per attempt (the subclass resets its own state first).
+
+        Raises:
+            DeviceDisconnectedError: ``what`` did not come back within ``attempts``.
+        """
+        last: Exception | None = None
+        for attempt in range(attempts):
+            try:
+                self._open()
+                self.start()
+            except DeviceInitError as exc:  # not found yet, not a recording yet, init failed
+                last = exc
+                time.sleep(backoff_s * 2**attempt)
+                continue
+            self.counters["reconnects"] += 1
+            return
+        msg = f"{what} did not come back after {attempts} attempts: {last}"
+        raise DeviceDisconnectedError(msg)
+
+    def _open(self) -> None:
+        """Subclass hook for :meth:`_reopen`: find the device or recording again."""
+        raise NotImplementedError(f"{type(self).__name__} cannot be re-opened")
 
     @abstractmethod
     def _start(self) -> None:

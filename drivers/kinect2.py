@@ -334,19 +334,7 @@ class Kinect2Camera(Camera):
         self._started = False
         if self._device is not None:
             self._stop()
-        last: Exception | None = None
-        for attempt in range(attempts):
-            try:
-                self._open()
-                self.start()
-            except (CameraNotFoundError, DeviceInitError) as exc:
-                last = exc
-                time.sleep(backoff_s * 2**attempt)
-                continue
-            self.counters["reconnects"] += 1
-            return
-        msg = f"Kinect v2 {self.serial} did not come back after {attempts} attempts: {last}"
-        raise DeviceDisconnectedError(msg)
+        self._reopen(f"Kinect v2 {self.serial}", attempts=attempts, backoff_s=backoff_s)
 
     def _close(self) -> None:
         self._started = False

@@ -603,19 +603,7 @@ class RealSenseCamera(Camera):
         self._pending.clear()
         if self.path is not None:
             self._resume_after = dict(self._delivered)
-        last: Exception | None = None
-        for attempt in range(attempts):
-            try:
-                self._open()
-                self.start()
-            except (CameraNotFoundError, NotARecordingError, DeviceInitError) as exc:
-                last = exc
-                time.sleep(backoff_s * 2**attempt)
-                continue
-            self.counters["reconnects"] += 1
-            return
-        msg = f"RealSense {self.url} did not come back after {attempts} attempts: {last}"
-        raise DeviceDisconnectedError(msg)
+        self._reopen(f"RealSense {self.url}", attempts=attempts, backoff_s=backoff_s)
 
     def _close(self) -> None:
         self._stop()
