@@ -31,8 +31,8 @@ from phenorig.drivers.errors import (
     ParseError,
 )
 from phenorig.drivers.parsing import ErrorsPolicy, PushParser, Step, _NONPRINTABLE
-from phenorig.drivers.serialdev import SerialLink
-from phenorig.drivers.transports import serial_transport, split_options
+from phenorig.drivers.serialdev import SerialLink, closing_on_error, open_serial_link
+from phenorig.drivers.transports import split_options
 from phenorig.drivers.turntable import MotionLimits, Turntable, TurntableSample
 
 RESET, JOG_CANCEL = b"\x18", b"\x85"
@@ -272,17 +272,12 @@ class GrblTurntable(Turntable):
         from phenorig.drivers.fakes.grbl import FAKE_OPTIONS, FakeGrbl
 
         opts, fake_opts = split_options(url, cls.OPTIONS, FAKE_OPTIONS)
-        transport = serial_transport(url, opts, default_baud=cls.DEFAULT_BAUD, fake_factory=FakeGrbl.from_options,
-                                     fake_options=fake_opts)
-        link = SerialLink(transport, GrblParser(), protocol="GRBL", baud=int(opts["baud"] or cls.DEFAULT_BAUD),
-                          nodata_s=opts["nodata_s"])
-        try:
+        link = open_serial_link(url, opts, GrblParser(), protocol="GRBL", default_baud=cls.DEFAULT_BAUD,
+                                fake_factory=FakeGrbl.from_options, fake_options=fake_opts)
+        with closing_on_error(link):
             return cls(url.raw, link, steps_per_deg=opts["steps_per_deg"], axis=opts["axis"], speed=opts["speed"],
                        boot_s=opts["boot_s"], reply_timeout=opts["reply_timeout"],
                        limits=MotionLimits(stall_s=opts["stall_s"]), **kwargs)
-        except BaseException:
-            link.close()
-            raise
 
     # --- protocol -----------------------------------------------------------------------------
 

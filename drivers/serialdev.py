@@ -9,11 +9,13 @@ delivers framing garbage -- and "no bytes at all" into the same error with a dif
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 from phenorig.drivers.errors import DeviceDisconnectedError, EndOfRecordingError, NoValidDataError
 from phenorig.drivers.parsing import PushParser
-from phenorig.drivers.transports import Transport
+from phenorig.drivers.transports import Transport, serial_transport
 
 
 class SerialLink:
@@ -116,3 +118,27 @@ def raise_end_of_replay(url: str, records: int) -> None:
     """A replay served everything: :class:`EndOfRecordingError` (an ``EOFError``, not a disconnect)."""
     msg = f"replay {url} reached its end after {records} records"
     raise EndOfRecordingError(msg)
+
+
+def open_serial_link(url: Any, opts: dict[str, Any], parser: PushParser, *, protocol: str, default_baud: int,
+                     fake_factory: Callable[..., Any] | None = None,
+                     fake_options: dict[str, Any] | None = None) -> SerialLink:
+    """The :class:`SerialLink` a serial driver's URL names: real port, ``fake+`` pty or ``replay+`` file.
+
+    ``opts`` are the driver's validated options (:func:`~phenorig.drivers.transports.split_options`);
+    the baud rate falls back to the device's factory default.
+    """
+    transport = serial_transport(url, opts, default_baud=default_baud, fake_factory=fake_factory,
+                                 fake_options=fake_options)
+    return SerialLink(transport, parser, protocol=protocol, baud=int(opts["baud"] or default_baud),
+                      nodata_s=opts["nodata_s"])
+
+
+@contextmanager
+def closing_on_error(link: SerialLink) -> Iterator[SerialLink]:
+    """Close ``link`` when constructing its driver fails, so a bad option never leaks an open port."""
+    try:
+        yield link
+    except BaseException:
+        link.close()
+        raise

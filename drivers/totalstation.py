@@ -16,8 +16,8 @@ from typing import Any, ClassVar
 from phenorig.drivers.base import StreamingDevice
 from phenorig.drivers.errors import DeviceInitError
 from phenorig.drivers.nmea import DATE_FORMATS, NmeaParser, PositionFix
-from phenorig.drivers.serialdev import SerialLink, raise_end_of_replay
-from phenorig.drivers.transports import serial_transport, split_options
+from phenorig.drivers.serialdev import SerialLink, raise_end_of_replay, closing_on_error, open_serial_link
+from phenorig.drivers.transports import split_options
 
 _A = 6378137.0  # WGS84 semi-major axis (m)
 _F = 1 / 298.257223563
@@ -77,11 +77,11 @@ class TotalStation(StreamingDevice):
                 raise DeviceInitError(msg) from None
             origin = (lat, lon, h)
         fake_opts.setdefault("date_format", opts["date_format"])
-        transport = serial_transport(url, opts, default_baud=cls.DEFAULT_BAUD,
-                                     fake_factory=FakeTotalStation.from_options, fake_options=fake_opts)
-        link = SerialLink(transport, NmeaParser(date_format=opts["date_format"]), protocol="NMEA 0183",
-                          baud=int(opts["baud"] or cls.DEFAULT_BAUD), nodata_s=opts["nodata_s"])
-        return cls(url.raw, link, origin=origin, **kwargs)
+        link = open_serial_link(url, opts, NmeaParser(date_format=opts["date_format"]), protocol="NMEA 0183",
+                                default_baud=cls.DEFAULT_BAUD, fake_factory=FakeTotalStation.from_options,
+                                fake_options=fake_opts)
+        with closing_on_error(link):
+            return cls(url.raw, link, origin=origin, **kwargs)
 
     def _local(self, fix: PositionFix) -> PositionFix:
         if fix.sentence == "PJK" or math.isnan(fix.lat_deg):

@@ -31,8 +31,8 @@ from phenorig.drivers.base import StreamingDevice
 from phenorig.drivers.errors import ChecksumError, DeviceInitError, DeviceRejectedError, DeviceTimeoutError, ParseError
 from phenorig.drivers.imu import NAN3, NAN4, ImuSample
 from phenorig.drivers.parsing import ErrorsPolicy, LineParser, Step, crc16_ccitt, xor8
-from phenorig.drivers.serialdev import SerialLink, raise_end_of_replay
-from phenorig.drivers.transports import serial_transport, split_options
+from phenorig.drivers.serialdev import SerialLink, raise_end_of_replay, closing_on_error, open_serial_link
+from phenorig.drivers.transports import split_options
 
 #: $VNERR codes (VN-100 manual, "Error codes")
 ERRORS: dict[int, str] = {
@@ -373,16 +373,11 @@ class VectorNavIMU(StreamingDevice):
         from phenorig.drivers.fakes.vectornav import FAKE_OPTIONS, FakeVectorNav
 
         opts, fake_opts = split_options(url, cls.OPTIONS, FAKE_OPTIONS)
-        transport = serial_transport(url, opts, default_baud=cls.DEFAULT_BAUD, fake_factory=FakeVectorNav.from_options,
-                                     fake_options=fake_opts)
-        link = SerialLink(transport, VectorNavParser(), protocol="VectorNav", baud=int(opts["baud"] or cls.DEFAULT_BAUD),
-                          nodata_s=opts["nodata_s"])
-        try:
+        link = open_serial_link(url, opts, VectorNavParser(), protocol="VectorNav", default_baud=cls.DEFAULT_BAUD,
+                                fake_factory=FakeVectorNav.from_options, fake_options=fake_opts)
+        with closing_on_error(link):
             return cls(url.raw, link, output=opts["output"], rate=opts["rate"], checksum=opts["checksum"],
                        reply_timeout=opts["reply_timeout"], **kwargs)
-        except BaseException:
-            link.close()
-            raise
 
     # --- registers ------------------------------------------------------------------------------
 

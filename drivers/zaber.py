@@ -32,8 +32,8 @@ from phenorig.drivers.errors import (
     ChecksumError,
 )
 from phenorig.drivers.parsing import ErrorsPolicy, LineParser, lrc8
-from phenorig.drivers.serialdev import SerialLink
-from phenorig.drivers.transports import serial_transport, split_options
+from phenorig.drivers.serialdev import SerialLink, closing_on_error, open_serial_link
+from phenorig.drivers.transports import split_options
 from phenorig.drivers.turntable import MotionLimits, Turntable, TurntableSample
 
 VELOCITY_UNIT = 1.6384  # device velocity data per microstep/s
@@ -229,17 +229,12 @@ class ZaberTurntable(Turntable):
 
         opts, fake_opts = split_options(url, cls.OPTIONS, FAKE_OPTIONS)
         fake_opts.update(device=opts["device"])
-        transport = serial_transport(url, opts, default_baud=cls.DEFAULT_BAUD, fake_factory=FakeZaber.from_options,
-                                     fake_options=fake_opts)
-        link = SerialLink(transport, ZaberParser(), protocol="Zaber ASCII",
-                          baud=int(opts["baud"] or cls.DEFAULT_BAUD), nodata_s=opts["nodata_s"])
-        try:
+        link = open_serial_link(url, opts, ZaberParser(), protocol="Zaber ASCII", default_baud=cls.DEFAULT_BAUD,
+                                fake_factory=FakeZaber.from_options, fake_options=fake_opts)
+        with closing_on_error(link):
             return cls(url.raw, link, device=opts["device"], axis=opts["axis"], counts_per_rev=opts["counts_per_rev"],
                        checksum=opts["checksum"], reply_timeout=opts["reply_timeout"], speed=opts["speed"],
                        accel=opts["accel"], limits=MotionLimits(stall_s=opts["stall_s"]), **kwargs)
-        except BaseException:
-            link.close()
-            raise
 
     # --- protocol -----------------------------------------------------------------------------
 
