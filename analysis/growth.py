@@ -25,6 +25,7 @@ import pandas as pd
 
 from phenorig.analysis.errors import AnalysisError
 from phenorig.analysis.export import TRAIT_COLUMNS
+from phenorig.analysis.figures import new_figure, save_figure
 
 if TYPE_CHECKING:
     from phenorig.analysis.validate import ValidationParams
@@ -98,16 +99,11 @@ def growth_rates(traits: pd.DataFrame, trait_names: Sequence[str] | None = None)
 
 def trait_over_time_plot(traits: pd.DataFrame, trait: str, path: str | os.PathLike[str]) -> Path:
     """One line per plant: ``trait`` against days since the campaign start (seed 001 Fig. 9 style)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from phenorig.analysis.validate import display_unit
 
     ts = time_series(traits)
     unit, k = display_unit(trait)
-    fig, ax = plt.subplots(figsize=(5.6, 3.6), dpi=110)
+    fig, ax = new_figure((5.6, 3.6))
     for plant, g in ts.groupby("plant_id", sort=True):
         ok = g[trait].notna()
         ax.plot(g["days"][ok], g[trait][ok] * k, "o-", ms=4, lw=1.2, label=str(plant))
@@ -116,12 +112,7 @@ def trait_over_time_plot(traits: pd.DataFrame, trait: str, path: str | os.PathLi
     if ts["plant_id"].nunique() <= 12:
         ax.legend(fontsize=7, frameon=False, ncol=2)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def write_growth(traits: pd.DataFrame, out_dir: str | os.PathLike[str]) -> dict[str, Path]:
@@ -174,15 +165,10 @@ def biomass_regression(traits: pd.DataFrame, manual: pd.DataFrame,
 
 def biomass_plot(x: np.ndarray, y: np.ndarray, predictor: str, path: str | os.PathLike[str]) -> Path:
     """Fresh biomass against one predictor with the fitted line, R^2 and RMSE in the legend."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from phenorig.analysis.validate import display_unit
 
     unit, k = display_unit(predictor)
-    fig, ax = plt.subplots(figsize=(4.8, 3.8), dpi=110)
+    fig, ax = new_figure((4.8, 3.8))
     ax.scatter(x * k, y, s=22, color="#2b7a3d", edgecolor="white", linewidth=0.5, label=f"plants (n = {len(x)})")
     if len(x) >= 3 and np.ptp(x) > 0:
         slope, intercept = np.polyfit(x, y, 1)
@@ -194,9 +180,4 @@ def biomass_plot(x: np.ndarray, y: np.ndarray, predictor: str, path: str | os.Pa
     ax.set_ylabel("fresh biomass (g)")
     ax.legend(fontsize=8, frameon=False)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

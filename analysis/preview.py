@@ -1,6 +1,6 @@
 """PNG preview of segmented plants: side view (x-z) and top view (x-y), organs coloured.
 
-matplotlib's Agg backend, so previews render headless on a cluster node. The stem is grey, each
+Drawn on the Agg backend (:mod:`phenorig.analysis.figures`), so previews render headless on a cluster node. The stem is grey, each
 leaf gets a colour of tab20 in bottom-up order (leaf 1 = first colour), unassigned points are
 light; the leaf index is written at each leaf's tip so a user can match rows of ``leaves.csv``.
 """
@@ -9,18 +9,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from phenorig.analysis.segment.organs import LABEL_SCENE, LABEL_STEM  # noqa: E402
+from phenorig.analysis.figures import new_figure, save_figure
+from phenorig.analysis.segment.organs import LABEL_SCENE, LABEL_STEM
 
 
 def label_colors(labels: np.ndarray) -> np.ndarray:
     """RGB in [0, 1] per point: scene light grey, stem dark grey, leaves tab20 bottom-up."""
-    cmap = plt.get_cmap("tab20")
+    from matplotlib import colormaps
+
+    cmap = colormaps["tab20"]
     col = np.tile(np.array([0.82, 0.82, 0.82]), (len(labels), 1))
     col[labels == LABEL_STEM] = (0.35, 0.35, 0.35)
     leaf = labels > LABEL_STEM
@@ -39,7 +38,7 @@ def render_preview(
         pts, lab = pts[idx], lab[idx]
     col = label_colors(lab)
     order = np.argsort(lab == LABEL_SCENE)[::-1]  # scene first, organs drawn on top
-    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 6))
+    fig, (a, b) = new_figure((12, 6), dpi=100, ncols=2)
     for ax, (i, j, name) in zip((a, b), ((0, 2, "side (x-z)"), (0, 1, "top (x-y)")), strict=True):
         if len(pts):
             ax.scatter(pts[order, i], pts[order, j], c=col[order], s=0.5, linewidths=0)
@@ -52,8 +51,4 @@ def render_preview(
             tip = p[np.argmax(np.linalg.norm(p[:, :2] - np.median(pts[:, :2], axis=0), axis=1))]
             ax.annotate(str(int(k) - 1), (tip[i], tip[j]), fontsize=8)
     fig.suptitle(title)
-    fig.tight_layout()
-    out = Path(path)
-    fig.savefig(out, dpi=90)
-    plt.close(fig)
-    return out
+    return save_figure(fig, path, dpi=90)

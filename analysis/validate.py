@@ -31,6 +31,7 @@ import pandas as pd
 
 from phenorig.analysis.errors import AnalysisError
 from phenorig.analysis.export import LEAF_COLUMNS, TRAIT_COLUMNS
+from phenorig.analysis.figures import new_figure, save_figure
 
 ID_COLUMNS = ("plant_id", "leaf_index", "session_id")
 #: free-text or bookkeeping columns a manual file may carry; never validated
@@ -362,16 +363,11 @@ def wide_error_table(errors: pd.DataFrame) -> pd.DataFrame:
 def regression_plot(manual: np.ndarray, estimate: np.ndarray, trait: str, path: str | os.PathLike[str],
                     stats: dict[str, float] | None = None) -> Path:
     """Estimate vs manual, 1:1 line, fitted line, R^2 and RMSE in the legend (the papers' figures)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     unit, k = display_unit(trait)
     x = np.asarray(manual, float) * k
     y = np.asarray(estimate, float) * k
     s = stats or trait_stats(manual, estimate)
-    fig, ax = plt.subplots(figsize=(4.8, 4.4), dpi=110)
+    fig, ax = new_figure((4.8, 4.4))
     ax.scatter(x, y, s=22, color="#2b7a3d", edgecolor="white", linewidth=0.5, label=f"samples (n = {s['n']})", zorder=3)
     finite = np.concatenate([x[np.isfinite(x)], y[np.isfinite(y)]])
     lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
@@ -391,12 +387,7 @@ def regression_plot(manual: np.ndarray, estimate: np.ndarray, trait: str, path: 
     ax.set_ylabel(f"estimated {trait} ({unit})" if unit else f"estimated {trait}")
     ax.legend(loc="upper left", fontsize=8, frameon=False)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 # ------------------------------------------------------------------------------------ the run
