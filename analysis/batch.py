@@ -17,8 +17,8 @@ Why this shape:
   swapping the laptop to death. ``scheduler="tcp://host:8786"`` uses an existing cluster; the
   stores' paths (or fsspec URLs) must then be readable from the workers.
 - **Merged tables.** Each campaign gets ``traits.csv``/``leaves.csv`` + Parquet with a
-  ``session_id`` and a ``timestamp_utc`` (session start) per row, the input of
-  :mod:`phenorig.analysis.growth` and :mod:`phenorig.analysis.validate`.
+  ``session_id`` and a ``timestamp_utc`` (session start) per row
+  (:mod:`phenorig.analysis.campaign_tables`); stores are found by :mod:`phenorig.analysis.discovery`.
 
 Output layout under ``out_dir``::
 
@@ -35,82 +35,32 @@ from __future__ import annotations
 import json
 import logging
 import os
-import re
 import shutil
 import tempfile
 import threading
 import time
 import traceback
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-import pandas as pd
-
-from phenorig.analysis.errors import AnalysisError
-from phenorig.analysis.export import LEAF_COLUMNS, TRAIT_COLUMNS, _safe, collect_plant_files, export_plants, write_table
+from phenorig.analysis.campaign_tables import SessionOutcome, json_default, write_campaign
+from phenorig.analysis.discovery import SessionInput, discover_sessions, is_url, open_fs
+from phenorig.analysis.errors import CampaignError
 
 log = logging.getLogger(__name__)
 
 #: marker written last into a finished session's output directory
 MARKER = "session.json"
-#: campaign summary written after every run
-CAMPAIGN_FILE = "campaign.json"
 #: dask event topic the tasks report their start on (drives the per-session progress bars)
 TOPIC = "phenorig-batch"
-#: how deep below an input directory to look for stores (campaign/plant/date/store.zarr)
-MAX_DEPTH = 4
 _RUNNING = ".running"
 #: above this many sessions, finished sessions' bars are hidden (failures stay visible)
 MAX_VISIBLE_SESSIONS = 40
 
 Analyze = Callable[..., Any]
-
-
-class CampaignError(AnalysisError):
-    """A campaign cannot run at all (no stores found, unreachable scheduler, unwritable output)."""
-
-
-class NoSessionsError(CampaignError, FileNotFoundError):
-    """None of the inputs is or contains a phenorig session store."""
-
-
-@dataclass(frozen=True)
-class SessionInput:
-    """One discovered session store (what the client knows before any worker opens it)."""
-
-    store: str  #: local path or fsspec URL, as the workers will open it
-    name: str  #: output directory name (store name without ``.zarr``, unique within the campaign)
-    campaign: str
-    session_id: str
-    plant_id: str
-    mtime: float | None  #: newest file of the store (epoch s); None when the file system has no mtimes
-    size_bytes: int = 0  #: bytes of the store: a proxy for its analysis time
-
-
-@dataclass(frozen=True)
-class SessionOutcome:
-    """What happened to one session: ``status`` is ``ok``, ``skipped`` (resumed) or ``failed``."""
-
-    store: str
-    name: str
-    campaign: str
-    session_id: str
-    plant_id: str
-    status: str
-    out_dir: str
-    timestamp_utc: str | None = None
-    error: str | None = None
-    traceback: str | None = None
-    analysis_status: str | None = None
-    duration_s: float = 0.0
-    #: CPU seconds the worker process spent on this session (duration_s >> cpu_s: the core was shared)
-    cpu_s: float = 0.0
-    worker: str | None = None
-    peak_rss_bytes: int | None = None
-    health: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -134,168 +84,6 @@ class CampaignResult:
 
     def count(self, status: str) -> int:
         return sum(1 for s in self.sessions if s.status == status)
-
-
-# --------------------------------------------------------------------------------------- discovery
-
-
-def _is_url(text: str) -> bool:
-    return bool(re.match(r"^[a-zA-Z][a-zA-Z0-9+.-]*://", text))
-
-
-def _fs(target: str):  # -> (fsspec.AbstractFileSystem, str)
-    import fsspec
-
-    if _is_url(target):
-        return fsspec.core.url_to_fs(target)
-    return fsspec.filesystem("file"), os.path.abspath(target)
-
-
-def _root_attrs(fs, path: str) -> dict[str, Any] | None:
-    """The phenorig root attributes of ``path/zarr.json``, or None when it is not a session store."""
-    try:
-        with fs.open(f"{path.rstrip('/')}/zarr.json", "rb") as f:
-            meta = json.load(f)
-    except (FileNotFoundError, IsADirectoryError, NotADirectoryError, json.JSONDecodeError, UnicodeDecodeError):
-        return None
-    attrs = meta.get("attributes") if isinstance(meta, dict) else None
-    if not isinstance(attrs, dict) or "phenorig" not in attrs:
-        return None
-    inner = attrs["phenorig"]
-    return {**attrs, **inner} if isinstance(inner, dict) else attrs
-
-
-def _mtime(info: dict[str, Any]) -> float | None:
-    for key in ("mtime", "LastModified", "last_modified", "updated", "created"):
-        v = info.get(key)
-        if v is None:
-            continue
-        if isinstance(v, datetime):
-            return v.timestamp()
-        if isinstance(v, int | float):
-            return float(v)
-        if isinstance(v, str):
-            try:
-                return datetime.fromisoformat(v.replace("Z", "+00:00")).timestamp()
-            except ValueError:
-                continue
-    return None
-
-
-def store_stat(store: str) -> tuple[float | None, int]:
-    """(newest modification time of any file in the store, total bytes).
-
-    The root directory's mtime does not change when a chunk deep inside is rewritten, hence the
-    walk. The size orders the work: big sessions start first so that no worker is left with one
-    long session at the end (longest-processing-time-first scheduling).
-    """
-    fs, path = _fs(store)
-    if getattr(fs, "protocol", None) in ("file", ("file", "local")) or not _is_url(store):
-        newest, size = 0.0, 0
-        for root, _dirs, files in os.walk(path):
-            for name in files:
-                try:
-                    st = os.stat(os.path.join(root, name))
-                except FileNotFoundError:
-                    continue
-                newest, size = max(newest, st.st_mtime), size + st.st_size
-        return newest or None, size
-    infos = list(fs.find(path, detail=True).values())
-    times = [_mtime(info) for info in infos]
-    known = [t for t in times if t is not None]
-    size = int(sum(info.get("size") or 0 for info in infos))
-    return (max(known) if known and len(known) == len(times) else None), size
-
-
-def store_mtime(store: str) -> float | None:
-    """Newest modification time of any file in the store (see :func:`store_stat`)."""
-    return store_stat(store)[0]
-
-
-def _walk_stores(fs, path: str, depth: int) -> Iterable[str]:
-    if _root_attrs(fs, path) is not None:
-        yield path
-        return
-    if depth <= 0:
-        return
-    try:
-        entries = fs.ls(path, detail=True)
-    except (FileNotFoundError, NotADirectoryError):
-        return
-    for entry in sorted(entries, key=lambda e: e["name"]):
-        if entry.get("type") == "directory" and not os.path.basename(entry["name"].rstrip("/")).startswith("."):
-            yield from _walk_stores(fs, entry["name"], depth - 1)
-
-
-def _text(v: Any) -> str:
-    return "" if v is None else str(v)
-
-
-def discover_sessions(inputs: Sequence[str]) -> list[SessionInput]:
-    """Every session store named by or found below ``inputs`` (paths or fsspec URLs), deduplicated.
-
-    A store is a directory ending ``.zarr`` whose ``zarr.json`` carries the ``phenorig`` root
-    attribute (docs/store-format.md); other directories are searched up to :data:`MAX_DEPTH` deep.
-    Raises :class:`NoSessionsError` naming the inputs when nothing is found, and for an input that
-    does not exist.
-    """
-    found: list[tuple[str, str, dict[str, Any], str, str]] = []  # (store for workers, fs path, attrs, campaign, rel)
-    seen: set[str] = set()
-    for target in inputs:
-        fs, path = _fs(target)
-        if not fs.exists(path):
-            msg = f"campaign input {target!r} does not exist; pass a campaign directory, a .zarr store or an fsspec URL"
-            raise NoSessionsError(msg)
-        protocol = fs.protocol[0] if isinstance(fs.protocol, tuple) else fs.protocol
-        for p in _walk_stores(fs, path, MAX_DEPTH):
-            if not p.rstrip("/").endswith(".zarr"):
-                log.warning("%s is a phenorig store but its name does not end in .zarr; analysing it anyway", p)
-            key = f"{protocol}://{p}"
-            if key in seen:
-                continue
-            seen.add(key)
-            attrs = _root_attrs(fs, p) or {}
-            local = protocol in ("file", "local")
-            store = p if local else fs.unstrip_protocol(p)
-            root = path.rstrip("/")
-            inside = p.rstrip("/") != root
-            # the campaign directory given is the default campaign; a store given directly: its parent
-            default = os.path.basename(root) if inside else os.path.basename(os.path.dirname(root))
-            rel = os.path.relpath(p.rstrip("/"), root) if inside else os.path.basename(root)
-            found.append((store, p, attrs, default, rel))
-    if not found:
-        msg = (f"no phenorig session store (a *.zarr directory with a phenorig zarr.json) in {list(inputs)}; "
-               "check the path, or run `phenorig store info` on one store")
-        raise NoSessionsError(msg)
-    sessions: list[SessionInput] = []
-    rows = []
-    for store, p, attrs, default, rel in found:
-        meta = attrs.get("metadata") if isinstance(attrs.get("metadata"), dict) else {}
-        campaign = _safe(_text(meta.get("campaign")) or default or "campaign")
-        stem = _safe(os.path.basename(p.rstrip("/")).removesuffix(".zarr"))
-        rows.append((store, p, attrs, meta, campaign, stem, _safe(rel.removesuffix(".zarr").replace(os.sep, "_"))))
-    stems: dict[tuple[str, str], int] = {}
-    for r in rows:
-        stems[(r[4], r[5])] = stems.get((r[4], r[5]), 0) + 1
-    taken: set[tuple[str, str]] = set()
-    for store, p, attrs, meta, campaign, stem, rel in rows:
-        # the store's own name when unique in the campaign (A1_d0.zarr), else its path below the
-        # campaign directory (the simulator writes <plant_id>/session.zarr)
-        name = stem if stems[(campaign, stem)] == 1 and stem != "session" else rel
-        base, n = name, 1
-        while (campaign, name) in taken:
-            n += 1
-            name = f"{base}-{n}"
-        taken.add((campaign, name))
-        base = stem
-        mtime, size = store_stat(store)
-        sessions.append(SessionInput(
-            store=store, name=name, campaign=campaign,
-            session_id=_text(attrs.get("session_id")) or base,
-            plant_id=_text(meta.get("plant_id")),
-            mtime=mtime, size_bytes=size,
-        ))
-    return sessions
 
 
 # ------------------------------------------------------------------------------------ worker side
@@ -385,12 +173,6 @@ def _local_path(store: str) -> str:
     return store[len("file://"):] if store.startswith("file://") else store
 
 
-def _json_default(o: Any) -> Any:
-    if hasattr(o, "item"):
-        return o.item()
-    if hasattr(o, "__dataclass_fields__"):
-        return asdict(o)
-    return str(o)
 
 
 def run_session(session: SessionInput, final_dir: str, analyze: Analyze, params: Any = None) -> SessionOutcome:
@@ -416,7 +198,7 @@ def run_session(session: SessionInput, final_dir: str, analyze: Analyze, params:
     staged: Path | None = None
     try:
         try:
-            if _is_url(store):
+            if is_url(store):
                 staged = Path(tempfile.mkdtemp(prefix="phenorig-stage-"))
                 store = stage_store(session.store, staged)
             reader = SessionReader(store)
@@ -428,7 +210,7 @@ def run_session(session: SessionInput, final_dir: str, analyze: Analyze, params:
             try:
                 result = analyze(store, work) if params is None else analyze(store, work, params)
                 status = result.get("status", "ok") if isinstance(result, dict) else getattr(result, "status", "ok")
-                analysis_status = _text(status) or "ok"
+                analysis_status = str(status or "") or "ok"
                 # analyze_session: "ok" | "partial: ..." (some plants failed; kept) | "failed: ..."
                 if analysis_status.lower().startswith(("failed", "error")):
                     error = f"analysis {analysis_status}"
@@ -446,7 +228,7 @@ def run_session(session: SessionInput, final_dir: str, analyze: Analyze, params:
         cpu_s=time.process_time() - c0,
         worker=_worker_name(), peak_rss_bytes=_peak_rss(), health=health,
     )
-    (work / MARKER).write_text(json.dumps(asdict(outcome), indent=2, default=_json_default))
+    (work / MARKER).write_text(json.dumps(asdict(outcome), indent=2, default=json_default))
     target = final if outcome.status == "ok" else final.with_name(final.name + ".failed")
     shutil.rmtree(target, ignore_errors=True)
     os.replace(work, target)
@@ -462,7 +244,7 @@ def stage_store(url: str, into: Path) -> str:
     file, which needs a file system); a worker stages a remote store once, analyses the copy and
     deletes it. Returns the local store path.
     """
-    fs, path = _fs(url)
+    fs, path = open_fs(url)
     local = into / os.path.basename(path.rstrip("/"))
     fs.get(path.rstrip("/") + "/", str(local) + "/", recursive=True)
     return str(local)
@@ -678,105 +460,3 @@ def _run_on_dask(todo, finals, analyze, params, bars, scheduler, workers, memory
         if cluster is not None:
             cluster.close()
     return results
-
-
-# ------------------------------------------------------------------------------------ merge
-
-
-def _read_csv(path: Path) -> pd.DataFrame | None:
-    if not path.is_file():
-        return None
-    try:
-        return pd.read_csv(path)
-    except pd.errors.EmptyDataError:
-        return None
-
-
-def _stamp(df: pd.DataFrame, o: SessionOutcome, campaign: str) -> pd.DataFrame:
-    df = df.copy()
-    if "session_id" not in df.columns:
-        df["session_id"] = o.session_id
-    else:
-        df["session_id"] = df["session_id"].fillna(o.session_id).astype(str).replace("", o.session_id)
-    if "plant_id" not in df.columns:
-        df["plant_id"] = o.plant_id
-    df["plant_id"] = df["plant_id"].astype(str)
-    df["timestamp_utc"] = o.timestamp_utc
-    df["campaign"] = campaign
-    df["session_name"] = o.name
-    return df
-
-
-def merge_campaign_tables(campaign_dir: Path, outcomes: Sequence[SessionOutcome]) -> dict[str, int]:
-    """Concatenate the sessions' ``traits.csv``/``leaves.csv`` into the campaign's (CSV + Parquet)."""
-    counts: dict[str, int] = {}
-    for stem, contract in (("traits", TRAIT_COLUMNS), ("leaves", LEAF_COLUMNS + ("session_id",))):
-        frames = []
-        for o in outcomes:
-            if o.status == "failed":
-                continue
-            df = _read_csv(Path(o.out_dir) / f"{stem}.csv")
-            if df is not None:
-                frames.append(_stamp(df, o, campaign_dir.name))
-        if frames:
-            merged = pd.concat(frames, ignore_index=True)
-            sort = [c for c in ("timestamp_utc", "plant_id", "leaf_index") if c in merged.columns]
-            merged = merged.sort_values(sort, kind="stable", na_position="last").reset_index(drop=True)
-            write_table(merged, campaign_dir, stem, contract)
-            counts[stem] = len(merged)
-        else:
-            counts[stem] = 0
-            for ext in ("csv", "parquet"):
-                (campaign_dir / f"{stem}.{ext}").unlink(missing_ok=True)
-    return counts
-
-
-def write_campaign(campaign_dir: Path, outcomes: Sequence[SessionOutcome]) -> Path:
-    """Merged tables, per-plant PLY exports and ``campaign.json`` for one campaign; returns the dir."""
-    from phenorig.store.writer import software_version
-
-    __version__ = software_version()
-
-    campaign_dir.mkdir(parents=True, exist_ok=True)
-    counts = merge_campaign_tables(campaign_dir, outcomes)
-    good = [o for o in outcomes if o.status != "failed"]
-    for o in good:
-        label = f"{(o.timestamp_utc or '').replace(':', '')}_{o.name}"
-        traits = _read_csv(Path(o.out_dir) / "traits.csv")
-        ids = [str(p) for p in traits["plant_id"]] if traits is not None and "plant_id" in traits else []
-        if not export_plants(o.out_dir, ids or [o.plant_id or o.session_id], campaign_dir / "plants", label):
-            # no organs.ply (another analyze callable): gather whatever PLY files it wrote
-            collect_plant_files([(o.plant_id or o.session_id, label, Path(o.out_dir))], campaign_dir / "plants")
-    summary = {
-        "campaign": campaign_dir.name,
-        "written_utc": datetime.now(UTC).isoformat().replace("+00:00", "Z"),
-        "software": {"phenorig": __version__},
-        "counts": {"sessions": len(outcomes), **{s: sum(1 for o in outcomes if o.status == s) for s in ("ok", "skipped", "failed")},
-                   "traits_rows": counts.get("traits", 0), "leaves_rows": counts.get("leaves", 0)},
-        "sessions": [asdict(o) for o in outcomes],
-    }
-    tmp = campaign_dir / (CAMPAIGN_FILE + ".tmp")
-    tmp.write_text(json.dumps(summary, indent=2, default=_json_default))
-    os.replace(tmp, campaign_dir / CAMPAIGN_FILE)
-    return campaign_dir
-
-
-def load_campaign(campaign_dir: str | os.PathLike[str]) -> dict[str, Any]:
-    """The ``campaign.json`` of a campaign output directory (raises :class:`CampaignError` naming it)."""
-    path = Path(campaign_dir) / CAMPAIGN_FILE
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError as exc:
-        msg = f"{path} not found; run `phenorig analyze CAMPAIGN_DIR --out {Path(campaign_dir).parent}` first"
-        raise CampaignError(msg) from exc
-    except json.JSONDecodeError as exc:
-        msg = f"{path} is not valid JSON ({exc}); re-run `phenorig analyze` to rewrite it"
-        raise CampaignError(msg) from exc
-
-
-def find_campaigns(directory: str | os.PathLike[str]) -> list[Path]:
-    """Campaign output directories (holding ``campaign.json``) at or directly below ``directory``."""
-    d = Path(directory)
-    if (d / CAMPAIGN_FILE).is_file():
-        return [d]
-    return sorted(p.parent for p in d.glob(f"*/{CAMPAIGN_FILE}"))

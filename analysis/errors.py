@@ -37,3 +37,11 @@ class SegmentationError(AnalysisError):
 
 class TraitError(AnalysisError):
     """A trait could not be measured on the given points (too few points, degenerate geometry)."""
+
+
+class CampaignError(AnalysisError):
+    """A campaign cannot run at all (no stores found, unreachable scheduler, unwritable output)."""
+
+
+class NoSessionsError(CampaignError, FileNotFoundError):
+    """None of the inputs is or contains a phenorig session store."""

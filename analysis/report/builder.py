@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from phenorig.analysis.batch import find_campaigns, load_campaign
+from phenorig.analysis.campaign_tables import find_campaigns, load_campaign
 from phenorig.analysis.errors import AnalysisError
 from phenorig.analysis.export import TRAIT_COLUMNS
 from phenorig.analysis.report.template import PAGE

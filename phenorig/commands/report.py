@@ -21,7 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from phenorig.analysis.batch import find_campaigns
+    from phenorig.analysis.campaign_tables import find_campaigns
     from phenorig.analysis.report import build_campaign_report, build_reports
     from phenorig.analysis.validate import ValidationParams, validate
 

@@ -20,13 +20,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from phenorig.analysis.batch import (
-    NoSessionsError,
-    discover_sessions,
-    find_campaigns,
-    load_campaign,
-    run_campaign,
-)
+from phenorig.analysis.batch import run_campaign
+from phenorig.analysis.campaign_tables import find_campaigns, load_campaign
+from phenorig.analysis.discovery import discover_sessions
+from phenorig.analysis.errors import NoSessionsError
 from phenorig.analysis.export import read_labelled_ply, write_labelled_ply
 from phenorig.store import SessionReader, SessionWriter
 
