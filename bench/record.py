@@ -219,7 +219,7 @@ def realtime(root: Path, duration: float, log) -> dict[str, Any]:
         t = reader.stream(name)["t_host_ns"][:] if st["written"] > 1 else np.zeros(1, np.int64)
         span = max((int(t[-1]) - int(t[0])) / 1e9, 1e-9)
         streams[name] = {"written": st["written"], "dropped": st["dropped_total"], "rate_hz": round((len(t) - 1) / span, 1),
-                         "dropped_by_reason": st["dropped"]}
+                         "dropped_by_reason": st["dropped"], "queue_high_water": st["high_water"], "queue_max": st["queue_max"]}
     out = {
         "status": res.status, "reason": res.reason, "duration_s": round(wall, 1), "streams": streams,
         "dropped_total": sum(s["dropped"] for s in streams.values()),
@@ -318,9 +318,9 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(result, indent=2))
         return 0
     print(f"real time, {rt['duration_s']:.0f} s, session {rt['status']} {rt['reason']}")
-    print(f"{'stream':<26}{'samples':>9}{'rate Hz':>9}{'dropped':>9}")
+    print(f"{'stream':<26}{'samples':>9}{'rate Hz':>9}{'dropped':>9}{'queue peak/max':>16}")
     for name, s in rt["streams"].items():
-        print(f"{name:<26}{s['written']:>9}{s['rate_hz']:>9.1f}{s['dropped']:>9}")
+        print(f"{name:<26}{s['written']:>9}{s['rate_hz']:>9.1f}{s['dropped']:>9}{s['queue_high_water']:>10}/{s['queue_max']}")
     print(f"CPU {rt['cpu_percent_of_cores']:.0f} % of {rt['cores']} cores (goal <= 70 %); RSS peak {rt['rss_peak_mb']:.0f} MB, "
           f"second minute {rt['rss_second_minute_mb']:.0f} MB, last minute {rt['rss_last_minute_mb']:.0f} MB (goal <= 1500, flat)")
     print(f"written {rt['written_mb_s']:.1f} MB/s on disk from {rt['raw_mb_s']:.1f} MB/s raw: compression {rt['compression_ratio']:.1f}x")

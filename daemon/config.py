@@ -14,12 +14,14 @@ Every invalid value raises :class:`~phenorig.daemon.errors.ConfigError` naming i
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+import typing
 from typing import Any, get_type_hints
 
 from phenorig.daemon.errors import ConfigError
@@ -28,6 +30,9 @@ DEFAULT_CONFIG_PATH = "/etc/phenorig/phenorig.toml"
 DEFAULT_SOCKET = "/run/phenorig/control.sock"
 ENV_PREFIX = "PHENORIG_"
 _DEVICE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+#: plant ids and campaigns become path components and output names (session.validate_name)
+SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}$")
+SITE_AXES = ("ENU", "NEU")
 
 
 def _fail(key: str, problem: str) -> None:
@@ -75,10 +80,149 @@ class SessionSection:
     operator: str = ""
     genotype: str = ""
     notes: str = ""
+    #: a row (continuous, moving platform) session: the plant ids in order along the row, as the
+    #: analysis names the plants it splits off the row (metadata ``plants``); empty on a turntable
+    plants: tuple[str, ...] = ()
+    #: optional genotype per entry of ``plants`` (same length), metadata ``genotypes``
+    genotypes: tuple[str, ...] = ()
 
     def validate(self, key: str) -> None:
         if self.kind not in ("turntable", "continuous"):
             _fail(f"{key}.kind", f"{self.kind!r} is not a session kind; use 'turntable' or 'continuous'")
+        validate_plants(self.plants, self.genotypes, key)
+
+
+def plant_list_problem(plants: tuple[str, ...], genotypes: tuple[str, ...]) -> tuple[str, str] | None:
+    """(key, problem) of a row's plant list, or None: safe, unique ids; genotypes empty or one per plant."""
+    seen: set[str] = set()
+    for i, pid in enumerate(plants):
+        if not isinstance(pid, str) or not SAFE_NAME.match(pid) or ".." in pid:
+            return "plants", (f"entry {i + 1} ({pid!r}) is not a plant id: use 1-64 letters, digits, '_', '.', '+', '-', "
+                              "starting with a letter or digit, e.g. plants = [\"A1\", \"A2\"]")
+        if pid in seen:
+            return "plants", f"plant {pid!r} is listed twice; every plant along the row needs its own id"
+        seen.add(pid)
+    if genotypes and len(genotypes) != len(plants):
+        return "genotypes", (f"has {len(genotypes)} entries for {len(plants)} plants; give one genotype per plant, "
+                             "in the order of plants (\"\" for unknown), or leave genotypes out")
+    return None
+
+
+def validate_plants(plants: tuple[str, ...], genotypes: tuple[str, ...], key: str = "session") -> None:
+    problem = plant_list_problem(plants, genotypes)
+    if problem is not None:
+        _fail(f"{key}.{problem[0]}", problem[1])
+
+
+def _rotation_rpy_deg(roll: float, pitch: float, yaw: float) -> list[list[float]]:
+    """R = Rz(yaw) Ry(pitch) Rx(roll), the convention of analysis/reconstruct/platform.py."""
+    cr, sr = math.cos(math.radians(roll)), math.sin(math.radians(roll))
+    cp, sp = math.cos(math.radians(pitch)), math.sin(math.radians(pitch))
+    cy, sy = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
+    return [
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ]
+
+
+@dataclass(frozen=True)
+class PlatformSection:
+    """Moving-platform geometry (seed 003 §2.1, seed 004 §2.1): what turns a total-station prism
+    track and an IMU attitude into camera poses (analysis/reconstruct/platform.py,
+    ``cam2world = [R_wb R_bc | p_prism + R_wb (c_b - prism_b)]``).
+
+    Platform frame: x forward, y left, z up, origin at the reference point on the ground.
+    ``prism_lever_m`` is the prism's position in it; the depth camera's pose on the platform is
+    either ``cam2platform`` (4x4, row-major; camera axes x right, y down, z forward) or
+    ``camera_lever_m`` + ``boresight_rpy_deg`` (roll, pitch, yaw; R = Rz Ry Rx). ``site_axes``
+    says how the total station's site grid maps to a right-handed world ("ENU", or "NEU" for a
+    grid with mirrored northing / easting). All empty on a turntable rig.
+    """
+
+    prism_lever_m: tuple[float, ...] = ()
+    cam2platform: tuple[float, ...] = ()
+    camera_lever_m: tuple[float, ...] = ()
+    boresight_rpy_deg: tuple[float, ...] = ()
+    site_axes: str = "ENU"
+
+    def __post_init__(self) -> None:
+        # to_dict() writes the lever arm / boresight form together with the cam2platform it implies
+        # (what the analysis reads); reading that back keeps the one source form, so it round-trips
+        if self.cam2platform and self.camera_lever_m and self.boresight_rpy_deg and len(self.cam2platform) == 16:
+            derived = PlatformSection(camera_lever_m=self.camera_lever_m, boresight_rpy_deg=self.boresight_rpy_deg).matrix()
+            if derived is not None and all(abs(a - b) <= 1e-9 for a, b in zip(self.cam2platform, [x for r in derived for x in r], strict=True)):
+                object.__setattr__(self, "cam2platform", ())
+
+    @property
+    def configured(self) -> bool:
+        return bool(self.prism_lever_m)
+
+    def matrix(self) -> list[list[float]] | None:
+        """The depth camera -> platform transform (4x4 nested list), from whichever form is given."""
+        if self.cam2platform:
+            v = self.cam2platform
+            return [list(v[r * 4 : r * 4 + 4]) for r in range(4)]
+        if self.camera_lever_m and self.boresight_rpy_deg:
+            rot = _rotation_rpy_deg(*self.boresight_rpy_deg)
+            t = self.camera_lever_m
+            return [[*rot[0], t[0]], [*rot[1], t[1]], [*rot[2], t[2]], [0.0, 0.0, 0.0, 1.0]]
+        return None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The keys the analysis reads (``prism_lever_m``, ``cam2platform`` 4x4, ``site_axes``),
+        plus the lever arm / boresight form when that is how it was given; unset keys are left out."""
+        out: dict[str, Any] = {}
+        if self.prism_lever_m:
+            out["prism_lever_m"] = list(self.prism_lever_m)
+        m = self.matrix()
+        if m is not None:
+            out["cam2platform"] = m
+        if self.camera_lever_m:
+            out["camera_lever_m"] = list(self.camera_lever_m)
+        if self.boresight_rpy_deg:
+            out["boresight_rpy_deg"] = list(self.boresight_rpy_deg)
+        out["site_axes"] = self.site_axes
+        return out
+
+    def validate(self, key: str) -> None:  # noqa: C901 - one check per key
+        for name, n in (("prism_lever_m", 3), ("camera_lever_m", 3), ("boresight_rpy_deg", 3), ("cam2platform", 16)):
+            v = getattr(self, name)
+            if v and (len(v) != n or not all(math.isfinite(x) for x in v)):
+                what = "16 numbers (a 4x4 matrix, row-major or as 4 rows)" if n == 16 else f"{n} numbers"
+                _fail(f"{key}.{name}", f"must be {what}, got {list(v)!r}")
+        if self.site_axes not in SITE_AXES:
+            _fail(f"{key}.site_axes", f"{self.site_axes!r}: use 'ENU' (x easting, y northing) or 'NEU' (a grid with mirrored axes)")
+        if bool(self.camera_lever_m) != bool(self.boresight_rpy_deg):
+            missing = "boresight_rpy_deg" if self.camera_lever_m else "camera_lever_m"
+            _fail(f"{key}.{missing}", "camera_lever_m and boresight_rpy_deg go together; give both, or cam2platform instead")
+        has_pose = bool(self.cam2platform) or bool(self.camera_lever_m)
+        if has_pose and not self.prism_lever_m:
+            _fail(f"{key}.prism_lever_m", "missing: give the prism's position on the platform [x, y, z] m (x forward, y left, z up)")
+        if self.prism_lever_m and not has_pose:
+            _fail(f"{key}.cam2platform", "missing: give the depth camera's pose on the platform as cam2platform (4x4) "
+                  "or camera_lever_m + boresight_rpy_deg")
+        if self.cam2platform:
+            m = self.cam2platform
+            if any(abs(a - b) > 1e-6 for a, b in zip(m[12:], (0.0, 0.0, 0.0, 1.0), strict=True)):
+                _fail(f"{key}.cam2platform", f"last row must be [0, 0, 0, 1], got {list(m[12:])}")
+            rows = [m[0:3], m[4:7], m[8:11]]
+            for i in range(3):
+                for j in range(3):
+                    dot = sum(rows[i][k] * rows[j][k] for k in range(3))
+                    if abs(dot - (1.0 if i == j else 0.0)) > 1e-3:
+                        _fail(f"{key}.cam2platform", "the upper-left 3x3 is not a rotation (rows must be orthonormal); "
+                              "check the matrix is row-major and in metres")
+            det = (rows[0][0] * (rows[1][1] * rows[2][2] - rows[1][2] * rows[2][1])
+                   - rows[0][1] * (rows[1][0] * rows[2][2] - rows[1][2] * rows[2][0])
+                   + rows[0][2] * (rows[1][0] * rows[2][1] - rows[1][1] * rows[2][0]))
+            if det < 0:
+                _fail(f"{key}.cam2platform", "the rotation is a reflection (determinant -1); check the axis signs")
+            if self.camera_lever_m:
+                derived = PlatformSection(camera_lever_m=self.camera_lever_m, boresight_rpy_deg=self.boresight_rpy_deg).matrix()
+                assert derived is not None
+                if any(abs(a - b) > 1e-6 for a, b in zip(self.cam2platform, [x for r in derived for x in r], strict=True)):
+                    _fail(f"{key}.cam2platform", "disagrees with camera_lever_m + boresight_rpy_deg; give one of the two forms")
 
 
 @dataclass(frozen=True)
@@ -133,10 +277,12 @@ class ContinuousSection:
 class RecorderSection:
     """Queues between readers and store writers (issue 6: nothing dropped silently)."""
 
-    #: per-stream queue bound, in samples; ~4 s of 30 Hz frames for cameras
+    #: per-camera queue bound, in framesets: 4 s of 30 Hz frames
     camera_queue: int = 120
-    #: ... and at most this many MB of raw frames per camera queue (RSS stays bounded, issue 6 bench)
-    camera_queue_mb: float = 400.0
+    #: ... and at most this many MB of raw frames queued over *all* cameras together (RSS stays
+    #: bounded, issue 6 bench); shared, so the camera whose encoder falls behind may use what the
+    #: others do not (each camera can always queue 4 framesets)
+    camera_queue_mb: float = 800.0
     stream_queue: int = 20000
     flush_interval_s: float = 1.0
     color_codec: str = "jpeg"
@@ -189,6 +335,7 @@ _SECTIONS: dict[str, type] = {
     "continuous": ContinuousSection,
     "recorder": RecorderSection,
     "supervisor": SupervisorSection,
+    "platform": PlatformSection,
 }
 
 
@@ -202,6 +349,7 @@ class Config:
     continuous: ContinuousSection = field(default_factory=ContinuousSection)
     recorder: RecorderSection = field(default_factory=RecorderSection)
     supervisor: SupervisorSection = field(default_factory=SupervisorSection)
+    platform: PlatformSection = field(default_factory=PlatformSection)
     devices: Mapping[str, str] = field(default_factory=dict)
     #: where the file layer came from ("" when none); not part of to_dict()
     source: str = field(default="", compare=False)
@@ -219,7 +367,13 @@ class Config:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict (TOML/JSON-able) of every value; :func:`from_dict` inverts it."""
-        out: dict[str, Any] = {name: dataclasses.asdict(getattr(self, name)) for name in _SECTIONS}
+        out: dict[str, Any] = {}
+        for name in _SECTIONS:
+            section = getattr(self, name)
+            if hasattr(section, "to_dict"):
+                out[name] = section.to_dict()
+            else:
+                out[name] = {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(section).items()}
         out["devices"] = dict(self.devices)
         return out
 
@@ -237,7 +391,29 @@ def validate_device(name: str, url: str) -> None:
         _fail(key, f"{url!r} is not a device URL; write DRIVER://PORT, e.g. zaber:///dev/phenorig/turntable")
 
 
+def _flatten(value: Any) -> list[Any]:
+    out: list[Any] = []
+    for v in value:
+        if isinstance(v, list | tuple):
+            out.extend(_flatten(v))
+        else:
+            out.append(v)
+    return out
+
+
+def _coerce_tuple(key: str, value: Any, item: Any) -> tuple[Any, ...]:
+    """A TOML array (nested arrays are flattened: a 4x4 matrix as 4 rows), or a comma-separated
+    string (environment variables: ``PHENORIG_PLATFORM_PRISM_LEVER_M="0.1,0,1.5"``)."""
+    if isinstance(value, str):
+        value = [v.strip() for v in value.split(",")] if value.strip() else []
+    if not isinstance(value, list | tuple):
+        _fail(key, f"{value!r} is not a list; write e.g. {key.rsplit('.', 1)[-1]} = [...]")
+    return tuple(_coerce(f"{key}[{i}]", v, item) for i, v in enumerate(_flatten(value)))
+
+
 def _coerce(key: str, value: Any, typ: Any) -> Any:
+    if typing.get_origin(typ) is tuple:
+        return _coerce_tuple(key, value, typing.get_args(typ)[0])
     if typ is bool:
         if isinstance(value, bool):
             return value
@@ -378,6 +554,8 @@ def _toml_key(k: str) -> str:
 
 
 def _toml_value(v: Any) -> str:
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int | float):

@@ -30,13 +30,55 @@ SCALAR_CHUNK_SAMPLES = 16384
 CLOCK_ATTR_PERIOD_S = 10.0
 
 
+class ByteBudget:
+    """Raw bytes of frames queued over all cameras of a session (``recorder.camera_queue_mb``).
+
+    One budget shared by every camera instead of a slice each: a camera whose encoder falls behind
+    (a 1920x1080 Kinect v2 colour JPEG costs ~4x a 1280x720 one) may buffer what the others do not
+    use, so a CPU-starved second does not overflow the most expensive stream first, while the total
+    (and so RSS) stays bounded (bench/record.py)."""
+
+    def __init__(self, limit_bytes: int) -> None:
+        self.limit = int(limit_bytes)
+        self.used = 0
+        self.peak = 0
+        self._lock = threading.Lock()
+
+    def take(self, n: int, *, force: bool = False) -> bool:
+        with self._lock:
+            if not force and self.used + n > self.limit:
+                return False
+            self.used += n
+            self.peak = max(self.peak, self.used)
+            return True
+
+    def give(self, n: int) -> None:
+        with self._lock:
+            self.used -= n
+
+
+#: every camera may always queue this many framesets, whatever the shared byte budget says
+MIN_CAMERA_QUEUE = 4
+
+
 class StreamSink:
     """Bounded queue + writer thread of one store stream."""
 
-    def __init__(self, name: str, writer: StreamWriter, *, maxsize: int, device_clock: bool) -> None:
+    def __init__(
+        self,
+        name: str,
+        writer: StreamWriter,
+        *,
+        maxsize: int,
+        device_clock: bool,
+        budget: ByteBudget | None = None,
+        sample_bytes: int = 0,
+    ) -> None:
         self.name = name
         self.writer = writer
         self.maxsize = maxsize
+        self.budget = budget
+        self.sample_bytes = int(sample_bytes)
         self._queue: queue.Queue[Any] = queue.Queue(maxsize=maxsize)
         self._lock = threading.Lock()
         self._pending_drops: Counter[str] = Counter()
@@ -67,18 +109,34 @@ class StreamSink:
                 self._pending_drops[reason] += 1
                 self.dropped[reason] += 1
                 return False
+        deadline = time.monotonic() + wait_s
+        if self.budget is not None and not self._take_budget(deadline):
+            self.count_drop(1, "queue full")
+            return False
         try:
             if wait_s > 0:
-                self._queue.put(sample, timeout=wait_s)
+                self._queue.put(sample, timeout=max(deadline - time.monotonic(), 1e-3))
             else:
                 self._queue.put_nowait(sample)
         except queue.Full:
+            if self.budget is not None:
+                self.budget.give(self.sample_bytes)
             self.count_drop(1, "queue full")
             return False
         depth = self._queue.qsize()
         if depth > self.high_water:
             self.high_water = depth
         return True
+
+    def _take_budget(self, deadline: float) -> bool:
+        """Room for one frame in the shared camera byte budget (a replay waits for it until ``deadline``)."""
+        assert self.budget is not None
+        while True:
+            if self.budget.take(self.sample_bytes, force=self._queue.qsize() < MIN_CAMERA_QUEUE):
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.005)
 
     def count_drop(self, n: int = 1, reason: str = "dropped") -> None:
         """Count samples lost before the store (queue full, device-side frame gaps, ...)."""
@@ -100,6 +158,8 @@ class StreamSink:
             item = self._queue.get()
             if item is _STOP:
                 break
+            if self.budget is not None:
+                self.budget.give(self.sample_bytes)  # the store copies the frame into its chunk buffer
             if self.error is not None:
                 self.count_drop(1, "writer failed")
                 continue
@@ -159,6 +219,7 @@ class Recorder:
         self.writer = writer
         self.config = config or RecorderSection()
         self.sinks: dict[str, StreamSink] = {}
+        self.camera_budget = ByteBudget(int(self.config.camera_queue_mb * 1e6))
         self._events_lock = threading.Lock()
         self.events: list[dict[str, Any]] = []
 
@@ -183,9 +244,9 @@ class Recorder:
             for key in ("color_shape", "depth_shape", "ir_shape")
             if (shape := kwargs.get(key)) is not None
         )
-        by_bytes = int(self.config.camera_queue_mb * 1e6 // max(frame_bytes, 1))
-        maxsize = max(4, min(self.config.camera_queue, by_bytes))
-        sink = StreamSink(f"cameras/{name}", w, maxsize=maxsize, device_clock=True)
+        maxsize = max(MIN_CAMERA_QUEUE, self.config.camera_queue)
+        sink = StreamSink(f"cameras/{name}", w, maxsize=maxsize, device_clock=True, budget=self.camera_budget,
+                          sample_bytes=frame_bytes)
         self.sinks[sink.name] = sink
         return sink
 

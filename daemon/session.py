@@ -10,7 +10,13 @@ always closes the store: ``complete``, or ``interrupted`` with the reason.
   reported angle and the stop index. Defaults: 60 stops of 6 deg (seed 001 §2.1).
 - **continuous**: the turntable rotates at ``speed_deg_s`` (0: a moving platform, seed 003 §2.1 /
   seed 004 §2.1 — cameras + total station + IMU) while every stream records; ends by duration, by
-  frame count, on request, or when the recordings being replayed end.
+  frame count, on request, or when the recordings being replayed end. With a turntable the
+  cameras stream once it turns at the commanded speed (spin-up polled into the ``turntable``
+  stream), so every frame is of a constant-speed sweep and its angle is the turntable stream
+  interpolated at the frame's host time; a camera *recording* is played from its first frame at
+  that moment (its views turn from the first frame on). A row session's store carries the
+  ``[platform]`` geometry (config) and the plant ids in row order (metadata ``plants``, from the
+  request or ``[session] plants``).
 
 Failure handling (issue 6): a turntable stall or error stops the turntable and ends the store
 ``interrupted`` with the reason; a camera unplug is reconnected by the supervisor and the gap is an
@@ -21,18 +27,17 @@ the session cleanly.
 from __future__ import annotations
 
 import contextlib
-import re
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from phenorig.daemon.config import Config
+from phenorig.daemon.config import SAFE_NAME, Config, plant_list_problem
 from phenorig.daemon.disk import DiskMonitor, UsageFn, free_bytes, require_free
 from phenorig.daemon.errors import InvalidNameError, SessionError
 from phenorig.daemon.recorder import Recorder, StreamSink
@@ -40,11 +45,16 @@ from phenorig.daemon.supervisor import DEGRADED, FINISHED, OK, STARTING, CameraR
 from phenorig.drivers.errors import DriverError
 from phenorig.store import SessionWriter, StoreError
 
-_SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}$")
+_SAFE_NAME = SAFE_NAME
 KINDS = ("turntable", "continuous")
 #: a replay's reader waits this long for queue room before a sample counts as dropped
 REPLAY_WAIT_S = 10.0
+#: spin-up of a continuous turntable session: speed estimated over this window, to this tolerance
+SPIN_UP_WINDOW_NS = 100_000_000
+SPIN_UP_TOLERANCE = 0.03
 MOTION_FIELDS = {"t_device_ns": ("i8", ()), "frame_number": ("i8", ()), "xyz": ("f8", (3,))}
+#: bits of a camera stream's ``missing`` field: images the device did not deliver in that frameset
+MISSING_BITS = {"color": 1, "depth": 2, "ir": 4}
 
 
 def validate_name(what: str, value: str) -> str:
@@ -91,6 +101,9 @@ class SessionRequest:
     speed_deg_s: float | None = None
     duration_s: float | None = None
     frames: int | None = None
+    #: a row session's plant ids in row order (overrides ``[session] plants``), optional genotypes
+    plants: tuple[str, ...] | list[str] | str | None = None
+    genotypes: tuple[str, ...] | list[str] | str | None = None
     out: str | None = None  # overrides daemon.data_root
 
     @classmethod
@@ -129,6 +142,8 @@ class SessionRequest:
             turntable_poll_hz=c.turntable_poll_hz,
             data_root=self.out or cfg.daemon.data_root,
         )
+        plants, genotypes = self._plants(cfg, kind)
+        plan = replace(plan, plants=plants, genotypes=genotypes)
         if plan.stops < 1 or plan.frames_per_stop < 1 or plan.settle_s < 0:
             msg = f"stops ({plan.stops}) and frames per stop ({plan.frames_per_stop}) must be >= 1, settle >= 0"
             raise SessionError(msg, reason="bad request")
@@ -136,6 +151,27 @@ class SessionRequest:
             msg = "duration and frames must be >= 0 (0: no limit)"
             raise SessionError(msg, reason="bad request")
         return plan
+
+    def _plants(self, cfg: Config, kind: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """The row's plant list: the request's, else ``[session] plants`` (continuous sessions only)."""
+        given = self.plants is not None
+        plants = _str_list(self.plants) if given else tuple(cfg.session.plants)
+        if self.genotypes is not None:
+            genotypes = _str_list(self.genotypes)
+        else:
+            genotypes = tuple(cfg.session.genotypes) if not given else ()
+        if kind != "continuous":
+            if given and plants:
+                msg = ("plants lists the plants along a row (a continuous session); a turntable session records "
+                       "one plant: give it as plant_id")
+                raise SessionError(msg, reason="bad request")
+            return (), ()
+        problem = plant_list_problem(plants, genotypes)
+        if problem is not None:
+            where = f"session option {problem[0]!r}" if given else f"config key 'session.{problem[0]}'"
+            msg = f"{where}: {problem[1]}"
+            raise SessionError(msg, reason="bad request")
+        return plants, genotypes
 
 
 @dataclass(frozen=True)
@@ -161,16 +197,25 @@ class SessionPlan:
     frames: int
     turntable_poll_hz: float
     data_root: str
+    plants: tuple[str, ...] = ()
+    genotypes: tuple[str, ...] = ()
 
     @property
-    def metadata(self) -> dict[str, str]:
-        return {
+    def metadata(self) -> dict[str, Any]:
+        """Store metadata; a row session adds ``plants`` (ids in row order, the analysis names the
+        plants it splits off the row by it) and ``genotypes`` (one per plant) when given."""
+        md: dict[str, Any] = {
             "plant_id": self.plant_id,
             "genotype": self.genotype,
             "campaign": self.campaign,
             "operator": self.operator,
             "notes": self.notes,
         }
+        if self.plants:
+            md["plants"] = list(self.plants)
+        if self.genotypes:
+            md["genotypes"] = list(self.genotypes)
+        return md
 
 
 @dataclass
@@ -207,10 +252,18 @@ class Session:
         usage: UsageFn = free_bytes,
         on_progress: Callable[[dict[str, Any]], None] | None = None,
         ready_timeout_s: float = 15.0,
+        extra_config: dict[str, Any] | None = None,
     ) -> None:
         self.rig = rig
         self.config = config
         self.plan = request.resolve(config)
+        #: provenance the caller adds to the store's config (``phenorig demo``: the simulator spec
+        #: under ``sim``); it may not shadow a daemon config section
+        self.extra_config = dict(extra_config or {})
+        clash = sorted(set(self.extra_config) & {*config.to_dict(), "session_plan"})
+        if clash:
+            msg = f"extra store config key(s) {', '.join(clash)} would replace the daemon config's own; use another key"
+            raise SessionError(msg, reason="bad request")
         self.usage = usage
         self.on_progress = on_progress
         self.ready_timeout_s = ready_timeout_s
@@ -294,11 +347,11 @@ class Session:
             self.progress["devices_not_ready"] = not_ready
 
     def _declare(self, rec: Recorder) -> None:
-        extras = (
-            {"angle_deg": ("f8", ()), "commanded_deg": ("f8", ()), "stop_index": ("i4", ())}
-            if self.plan.kind == "turntable"
-            else None
-        )
+        # which images of a frameset the device did not deliver (store-format.md "missing"): the
+        # array slot is then zeros, and analysis must not mistake a black colour image for data
+        extras: dict[str, Any] = {"missing": ("u1", ())}
+        if self.plan.kind == "turntable":
+            extras.update(angle_deg=("f8", ()), commanded_deg=("f8", ()), stop_index=("i4", ()))
         for name, cam in self._usable(self.rig.cameras).items():
             cal = cam.calibration
             info = cam.info
@@ -310,8 +363,7 @@ class Session:
                 "info": info.to_dict() if info is not None else {},
                 "attrs": {"url": cam.url},
             }
-            if extras:
-                kwargs["extra_fields"] = extras
+            kwargs["extra_fields"] = extras
             self._cam_sinks[name] = rec.camera(name, **kwargs)
             self._device_drops[name] = _video_drops(cam.device.stats())
         for name, reader in self._usable(self.rig.streams).items():
@@ -323,6 +375,19 @@ class Session:
             stream = f"imu/{name}" if kind != "totalstation" else ("totalstation" if len(others) == 1 else f"totalstation/{name}")
             sink = rec.stream(stream, dict(rtype.FIELDS), attrs={"url": reader.url, "device": name})
             reader.consumer = _record_consumer(sink, REPLAY_WAIT_S if reader.recording else 0.0)
+
+    def _warn_platform(self, rec: Recorder) -> None:
+        """A platform session with a total station needs ``[platform]`` to become camera poses
+        (analysis/reconstruct/platform.py); record it anyway, but say so in the store and progress."""
+        if self.plan.kind != "continuous" or self.config.platform.configured:
+            return
+        if not any(getattr(r, "device_kind", "") == "totalstation" for r in self._usable(self.rig.streams).values()):
+            return
+        msg = ("no [platform] geometry in the config: the analysis cannot turn the total-station prism track into "
+               "camera poses; add platform.prism_lever_m and platform.cam2platform (or camera_lever_m + "
+               "boresight_rpy_deg) to the daemon config")
+        rec.event("config_warning", msg, key="platform")
+        self.progress["warnings"] = [msg]
 
     def _turntable_sink(self, rec: Recorder, sample: Any) -> StreamSink:
         if self._tt_sink is None:
@@ -383,10 +448,15 @@ class Session:
             self._device_drops[name] = drops
         fields_ = sink.writer.fields
         out: dict[str, Any] = {"t_host_ns": fs.t_host_ns, "t_device_ns": fs.t_device_ns, "frame_number": fs.frame_number}
-        for key in ("color", "depth", "ir"):
+        missing = 0
+        for key, bit in MISSING_BITS.items():
             if key in fields_:
                 value = getattr(fs, key)
-                out[key] = value if value is not None else np.zeros(fields_[key][1], dtype=fields_[key][0])
+                if value is None:
+                    missing |= bit
+                    value = np.zeros(fields_[key][1], dtype=fields_[key][0])
+                out[key] = value
+        out["missing"] = missing
         out.update(extras)
         return out
 
@@ -397,7 +467,7 @@ class Session:
         self.state = "preparing"
         self._prepare()
         self.path = store_path(plan.data_root, plan.campaign, plan.plant_id)
-        cfg = self.config.to_dict()
+        cfg = {**self.config.to_dict(), **self.extra_config}
         cfg["session_plan"] = asdict(plan)
         status, reason = "complete", ""
         disk = DiskMonitor(plan.data_root, self.config.min_free_bytes, interval_s=self.config.daemon.disk_check_interval_s, usage=self.usage)
@@ -413,6 +483,7 @@ class Session:
             self._declare(rec)
             self.rig.event_sink = rec.event
             rec.event("session_start", f"{plan.kind} session of plant {plan.plant_id} started", plan=asdict(plan))
+            self._warn_platform(rec)
             if plan.kind == "turntable":
                 self._run_turntable(rec, disk)
             else:
@@ -553,12 +624,10 @@ class Session:
         tt = self.rig.turntable
         rotating = tt is not None and tt.state in (OK, DEGRADED) and plan.speed_deg_s != 0
         cams = {n: self.rig.readers[n] for n in self._cam_sinks}
-        for name, cam in cams.items():
-            cam.consumer = self._stream_consumer(name, cam)
-            cam.motion_consumer = self._motion(name)
-            cam.mode = "stream"
         for r in self.rig.streams.values():  # replays held while idle start now (consumers are set)
             r._wake.set()
+        if not rotating:
+            self._stream_cameras(cams)
         if tt is not None and tt.state in (OK, DEGRADED):
             tt.held = True
             if rotating:
@@ -566,6 +635,12 @@ class Session:
                 self.state = "recording"
                 self._turntable_call("rotate", plan.speed_deg_s)
                 rec.event("rotate", f"turntable rotating at {plan.speed_deg_s} deg/s")
+                self._spin_up(rec, disk)
+                # the views of a recording turn from its first frame on: it starts now, at speed
+                for name, cam in cams.items():
+                    if cam.recording and cam.restart_recording():
+                        rec.event("recording_start", f"{name}: recording played from its first frame with the turntable at speed", device=name)
+                self._stream_cameras(cams)
         recordings = [r for r in cams.values() if r.recording] or [
             r for r in self._usable(self.rig.streams).values() if r.recording and r.consumer is not None
         ]
@@ -599,6 +674,48 @@ class Session:
             if rotating:
                 self._stop_turntable()
         self._report(phase="done")
+
+    def _stream_cameras(self, cams: dict[str, Any]) -> None:
+        for name, cam in cams.items():
+            cam.consumer = self._stream_consumer(name, cam)
+            cam.motion_consumer = self._motion(name)
+            cam.mode = "stream"
+
+    def _spin_up(self, rec: Recorder, disk: DiskMonitor) -> float:
+        """Poll the turntable after ``rotate`` until it turns at the commanded speed (two successive
+        estimates within ``SPIN_UP_TOLERANCE``); every poll goes into the ``turntable`` stream.
+        Cameras stream from then on, so every frame of a continuous session is of a constant-speed
+        sweep. Aborts (turntable stopped) when the speed is not reached within ``move_timeout_s``.
+        Returns the measured speed in deg/s."""
+        plan = self.plan
+        tt = self.rig.turntable
+        assert tt is not None
+        target = abs(plan.speed_deg_s)
+        self._report(phase="spin-up", speed_deg_s=plan.speed_deg_s)
+        t_start = time.monotonic()
+        last: tuple[int, float] | None = None
+        good = 0
+        speed = 0.0
+        while True:
+            self._check(disk)
+            s = self._turntable_call("position")
+            self._put_turntable(tt.device.drain_samples() if tt.device is not None else [s], -1)
+            if last is not None and s.t_host_ns - last[0] >= SPIN_UP_WINDOW_NS:
+                d = (s.angle_deg - last[1] + 180.0) % 360.0 - 180.0  # a wrapping position counter
+                speed = d / ((s.t_host_ns - last[0]) / 1e9)
+                good = good + 1 if abs(abs(speed) - target) <= SPIN_UP_TOLERANCE * target and speed * plan.speed_deg_s > 0 else 0
+                last = (s.t_host_ns, s.angle_deg)
+                if good >= 2:
+                    rec.event("at_speed", f"turntable at {speed:.2f} deg/s after {time.monotonic() - t_start:.2f} s",
+                              speed_deg_s=speed)
+                    return speed
+            elif last is None:
+                last = (s.t_host_ns, s.angle_deg)
+            if time.monotonic() - t_start > plan.move_timeout_s:
+                self._stop_turntable()
+                raise _Abort(f"turntable did not reach {plan.speed_deg_s} deg/s within turntable.move_timeout_s = "
+                             f"{plan.move_timeout_s} s (last estimate {speed:.2f} deg/s); check its speed limit and load")
+            self._sleep(SPIN_UP_WINDOW_NS / 4e9)
 
     def _stream_consumer(self, name: str, cam: CameraReader) -> Callable[[Any], None]:
         sink = self._cam_sinks[name]
@@ -637,6 +754,17 @@ def _video_drops(stats: dict[str, int]) -> int:
     """Framesets lost by the camera: the worst video stream's frame-number gaps (drivers/camera.py counters)."""
     per_stream = [int(v) for k, v in stats.items() if k in ("drops_depth", "drops_color", "drops_infrared", "drops_ir")]
     return max(per_stream) if per_stream else int(stats.get("drops", 0))
+
+
+def _str_list(value: Any) -> tuple[str, ...]:
+    """A list of names from a request: a list, or one comma-separated string (``--plants A1,A2``)."""
+    if isinstance(value, str):
+        # empty entries are kept: an unknown genotype is "", an empty plant id is refused by name
+        return tuple(v.strip() for v in value.split(",")) if value.strip() else ()
+    if isinstance(value, list | tuple):
+        return tuple(str(v) for v in value)
+    msg = f"{value!r} is not a list of names; give e.g. [\"A1\", \"A2\"] or \"A1,A2\""
+    raise SessionError(msg, reason="bad request")
 
 
 def _record_consumer(sink: StreamSink, wait_s: float) -> Callable[[list[Any]], None]:

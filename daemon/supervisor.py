@@ -134,14 +134,16 @@ class Reader:
 
     def _spawn(self) -> None:
         gen = self._gen
-        self._thread = threading.Thread(target=self._main, args=(gen,), name=f"reader-{self.name}", daemon=True)
-        self._thread.start()
+        thread = threading.Thread(target=self._main, args=(gen,), name=f"reader-{self.name}", daemon=True)
+        thread.start()
+        self._thread = thread  # only a started thread is published: stop() may join it at once
 
     def stop(self, timeout: float = 5.0) -> None:
         self._stop.set()
         self._wake.set()
-        if self._thread is not None:
-            self._thread.join(timeout)
+        thread = self._thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout)
         self._close_device(self.device)
         self.device = None
         self._set_state(STOPPED)
@@ -420,6 +422,23 @@ class CameraReader(Reader):
         req = self._request
         if req is not None:
             req.done.set()
+
+    def restart_recording(self, budget_s: float = 10.0) -> bool:
+        """Play a recording from its first frame again, now; False for a live camera or a recording
+        a session already read from.
+
+        A recording played in real time runs from open whether anyone reads it or not, like a live
+        camera; a continuous turntable session calls this once the turntable is at speed, because
+        the recorded views show the plant turning from the first frame on: frames and angle trace
+        only agree when both start together (the far end, the turntable, moves only on command).
+        """
+        if not self.recording or self.frames or self.device is None:
+            return False
+        with self.guard(budget_s) as dev:
+            dev.stop()
+            dev.start()
+        self._event("restart_recording", f"{self.name}: recording restarted from its first frame")
+        return True
 
     def capture_start(self, count: int) -> CaptureRequest:
         """Step-and-shoot: ask for the next ``count`` framesets that arrive after now (host clock)."""

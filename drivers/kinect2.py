@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
 
+import cv2
 import numpy as np
 
 from phenorig.drivers.base import host_now_ns
@@ -361,7 +362,9 @@ class Kinect2Camera(Camera):
         c_dev, c_seq = self._stamp("color", color_f)
         self._count("color", c_seq)
         bgrx = color_f.asarray(np.uint8)
-        color = np.ascontiguousarray(bgrx[..., 2::-1])  # BGRX -> RGB, a copy (frame memory is reused)
+        # BGRX -> RGB into a new array (libfreenect2 reuses the frame memory); cv2 does it in ~1 ms where
+        # numpy's strided copy took 45 ms per 1080p frame -- more than a core at 30 Hz
+        color = cv2.cvtColor(bgrx, cv2.COLOR_BGRA2RGB)
         depth = depth_to_uint16_mm(depth_f.asarray(np.float32))
         metadata: dict[str, Any] = {
             "drops": gap,

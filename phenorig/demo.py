@@ -30,12 +30,20 @@ A **row** spec (a moving platform, seed 003 §2.1 / seed 004 §2.1) is one pass 
    that still lead-in, and the host timestamps of all streams line up as on a real platform;
 4. analyse the one store (row split into plants) and compare each plant with its truth.
 
-The daemon config has no ``[platform]`` section and the session metadata no plant list yet, so the
-demo hands the session a config whose store copy carries ``platform`` (prism lever arm,
-cam2platform, site axes: what the analysis reads) and the ``sim`` spec, and a plan whose metadata
-lists the plants in row order (:class:`_RowConfig`, :class:`_RowPlan`).
+The platform geometry (prism lever arm, ``cam2platform``, site axes: what the analysis reads) is
+the daemon config's ``[platform]`` section, the plants in row order the session request's
+``plants`` (store metadata ``plants``/``genotypes``); the spec goes into the store's config as
+provenance (``sim``, :class:`~phenorig.daemon.session.Session` ``extra_config``).
 
-A ``turntable-continuous`` spec is refused with a message (not recorded through the daemon yet).
+A **turntable-continuous** spec (the plate turning at ``rotation_deg_s``, frames at ``fps``) is
+recorded per plant with the daemon's continuous session: ``fake+zaber://`` (the Zaber driver on its
+protocol fake, which turns only when the session commands ``move vel``) and the rendered views as
+a real-time recording (``realsense+file://...?real_time=1&motion=0``). The session waits until
+the turntable turns at the commanded speed, then plays the recording from its first frame
+(:meth:`~phenorig.daemon.supervisor.CameraReader.restart_recording`): the recorded views turn at
+that speed from their first frame on, so the angle stream the session polls, interpolated at each
+frame's host time, is the angle the frame was rendered at (up to the start offset the analysis
+removes by using angles relative to the first view, and the host's frame-arrival jitter).
 """
 
 from __future__ import annotations
@@ -45,8 +53,8 @@ import json
 import math
 import shutil
 import time
-from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -54,7 +62,7 @@ import numpy as np
 
 from phenorig.analysis.columns import PLANT_TRAIT_NAMES
 from phenorig.daemon.config import Config, from_dict
-from phenorig.daemon.session import Session, SessionPlan, SessionRequest
+from phenorig.daemon.session import Session, SessionRequest
 from phenorig.daemon.supervisor import Rig
 
 #: seconds of a still platform at the start of every row fixture: longer than the rig needs from
@@ -169,10 +177,64 @@ def _record(spec: Any, plant_index: int, fixture: Path, stores: Path, log: Log) 
         genotype=pspec.genotype,
         notes=spec.session.get("notes", "") or "phenorig demo (simulated)",
     )
-    return _run_session(cfg, req, log)
+    return _run_session(cfg, req, log, extra_config={"sim": spec.to_dict()})
 
 
-def _run_session(cfg: Config, req: SessionRequest, log: Log, plants: tuple[str, ...] = ()) -> Any:
+def _write_continuous_fixture(sim: Any, path: Path, log: Log) -> int:
+    """Render the views of a continuous turn and write them as a recording paced at the frame rate
+    (message time = the frame's device time); no camera IMU (a still camera, nothing to learn)."""
+    from phenorig.drivers.realsense_record import write_recording
+    from phenorig.sim.writers import device_time
+
+    n = len(sim.plan.t_ns)
+    frames = []
+    t0 = time.monotonic()
+    for i, frame in sim.frames(2):
+        frames.append((int(device_time(int(sim.plan.t_ns[i]))), frame.color, frame.depth_raw))
+        if (i + 1) % max(1, n // 6) == 0 or i + 1 == n:
+            log(f"    rendered {i + 1}/{n} views ({time.monotonic() - t0:.0f} s)")
+    info = sim.sensor.info
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_recording(path, calibration=sim.sensor.calibration, frames=frames, fps=sim.spec.rig.fps,
+                    serial=info.serial, name=info.model, firmware=info.firmware)
+    return n
+
+
+def continuous_config(spec: Any, fixture: Path, stores: Path) -> Config:
+    """The daemon config of a ``turntable-continuous`` demo session (module doc)."""
+    rig = spec.rig
+    speed = float(rig.rotation_deg_s)
+    turn_s = 360.0 / speed
+    return from_dict(
+        {
+            "daemon": {"data_root": str(stores), "min_free_gb": 0.5},
+            "session": {"campaign": spec.session.get("campaign", "demo"), "operator": spec.session.get("operator", "")},
+            # a safety limit only: the session ends when the camera recording does
+            "continuous": {"speed_deg_s": speed, "duration_s": round(turn_s + 20.0, 1), "turntable_poll_hz": 20.0},
+            "turntable": {"move_timeout_s": 30.0},
+            "recorder": {"color_codec": rig.color_codec},
+            "devices": {
+                # the stage accelerates at 8x the speed per second: at speed in 1/8 s
+                "turntable": f"fake+zaber://?max_speed={max(90.0, 2 * speed):g}&max_accel={max(180.0, 8 * speed):g}",
+                "d435i": f"realsense+file://{fixture}?real_time=1&motion=0",
+            },
+        }
+    )
+
+
+def _record_continuous(spec: Any, plant_index: int, fixture: Path, stores: Path, log: Log) -> Any:
+    """Record a continuous turn through the daemon's continuous session (fake Zaber + real-time recording)."""
+    pspec = spec.plants[plant_index]
+    req = SessionRequest(
+        kind="continuous",
+        plant_id=pspec.id,
+        genotype=pspec.genotype,
+        notes=spec.session.get("notes", "") or "phenorig demo (simulated continuous turntable)",
+    )
+    return _run_session(continuous_config(spec, fixture, stores), req, log, extra_config={"sim": spec.to_dict()})
+
+
+def _run_session(cfg: Config, req: SessionRequest, log: Log, extra_config: dict[str, Any] | None = None) -> Any:
     """Open ``cfg.devices`` under the daemon's supervisor and run one daemon :class:`Session`."""
     rig = Rig(dict(cfg.devices), config=cfg.supervisor).start()
     last = [0.0]
@@ -190,35 +252,10 @@ def _run_session(cfg: Config, req: SessionRequest, log: Log, plants: tuple[str, 
             states = {k: f"{v['state']} {v['last_error']}" for k, v in rig.status().items()}
             msg = f"demo devices did not come up: {states}"
             raise RuntimeError(msg)
-        session = Session(rig, cfg, req, on_progress=progress)
-        if plants:
-            session.plan = _RowPlan(**asdict(session.plan), plants=tuple(plants))
+        session = Session(rig, cfg, req, on_progress=progress, extra_config=extra_config)
         return session.run()
     finally:
         rig.close()
-
-
-@dataclass(frozen=True)
-class _RowConfig(Config):
-    """The daemon config plus store-only sections (``platform``, ``sim``) the daemon has no schema
-    for yet; :meth:`to_dict` (what the session writes into the store) includes them."""
-
-    store_extra: Mapping[str, Any] = field(default_factory=dict)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {**super().to_dict(), **json.loads(json.dumps(dict(self.store_extra)))}
-
-
-@dataclass(frozen=True)
-class _RowPlan(SessionPlan):
-    """A session plan whose store metadata lists the row's plants in row order (the analysis
-    names the plants it splits off the row by this list)."""
-
-    plants: tuple[str, ...] = ()
-
-    @property
-    def metadata(self) -> dict[str, Any]:  # type: ignore[override]
-        return {**super().metadata, "plants": list(self.plants)}
 
 
 def _write_row_fixtures(sim: Any, fixtures: Path, log: Log) -> dict[str, Path]:
@@ -262,13 +299,11 @@ def _record_row(spec: Any, sim: Any, paths: dict[str, Path], stores: Path, log: 
     plan = sim.plan
     pp = plan.params
     pass_s = (int(plan.t_ns[-1]) - int(plan.t_ns[0])) / 1e9
-    store_extra = {
-        "platform": {"prism_lever_m": list(pp.prism_lever_m), "cam2platform": np.asarray(plan.cam2platform).tolist(), "site_axes": "ENU"},
-        "sim": spec.to_dict(),
-    }
-    base = from_dict(
+    cfg = from_dict(
         {
             "daemon": {"data_root": str(stores), "min_free_gb": 0.5},
+            # the rig's mount: prism and depth camera on the platform, as a real row rig's config states it
+            "platform": {"prism_lever_m": list(pp.prism_lever_m), "cam2platform": np.asarray(plan.cam2platform).tolist(), "site_axes": "ENU"},
             "session": {"campaign": spec.session.get("campaign", "demo"), "operator": spec.session.get("operator", "")},
             # a safety limit only: the session ends when the camera recording does
             "continuous": {"speed_deg_s": 0.0, "duration_s": round(LEAD_IN_S + pass_s + 20.0, 1)},
@@ -280,15 +315,53 @@ def _record_row(spec: Any, sim: Any, paths: dict[str, Path], stores: Path, log: 
             },
         }
     )
-    cfg = _RowConfig(**{f: getattr(base, f) for f in ("daemon", "session", "turntable", "continuous", "recorder", "supervisor", "devices")},
-                     source=base.source, store_extra=store_extra)
     req = SessionRequest(
         kind="continuous",
         plant_id="row",
-        genotype=",".join(p.genotype for p in spec.plants if p.genotype),
+        plants=[p.id for p in spec.plants],
+        genotypes=[p.genotype for p in spec.plants] if any(p.genotype for p in spec.plants) else None,
         notes=spec.session.get("notes", "") or "phenorig demo (simulated row pass)",
     )
-    return _run_session(cfg, req, log, plants=tuple(p.id for p in spec.plants))
+    return _run_session(cfg, req, log, extra_config={"sim": spec.to_dict()})
+
+
+@dataclass
+class _FailedAnalysis:
+    """What the demo reports when the analysis stage raised instead of returning a result."""
+
+    status: str
+    plants: list[Any] = field(default_factory=list)
+    problems: list[str] = field(default_factory=list)
+
+
+def _analyze_safely(analyze: Callable[..., Any], store: str | Path, out_dir: Path) -> Any:
+    """Run the analysis; an exception it raises (a stage still being built, a store it cannot
+    handle yet) becomes a reported failure: the recording and the other plants stay usable."""
+    try:
+        return analyze(store, out_dir)
+    except Exception as exc:  # noqa: BLE001 - the demo reports any analysis failure instead of crashing
+        status = f"failed: {type(exc).__name__}: {exc}"
+        return _FailedAnalysis(status, problems=[status])
+
+
+def continuous_summary(store: str | Path, speed_deg_s: float) -> str:
+    """One line about a continuous turntable store: frames, angle trace speed, angle span of the frames."""
+    from phenorig.store import SessionReader
+
+    r = SessionReader(store)
+    if "turntable" not in r.streams or not any(n.startswith("cameras/") for n in r.streams):
+        return f"continuous store without turntable or camera stream ({', '.join(r.streams)})"
+    tt = r.stream("turntable")
+    cam = r.stream(next(n for n in r.streams if n.startswith("cameras/") and n.count("/") == 1))
+    t_tt, ang = tt["t_host_ns"][:], np.unwrap(tt["angle_deg"][:].astype(float), period=360.0)
+    t_cam = cam["t_host_ns"][:]
+    if len(t_cam) < 2 or len(t_tt) < 2:
+        return f"{len(t_cam)} frames, {len(t_tt)} turntable samples"
+    inside = (t_tt >= t_cam[0]) & (t_tt <= t_cam[-1])
+    speed = np.polyfit((t_tt[inside] - t_tt[inside][0]) / 1e9, ang[inside], 1)[0] if inside.sum() >= 2 else math.nan
+    a = np.interp(t_cam, t_tt, ang)
+    return (f"{len(t_cam)} frames over {(t_cam[-1] - t_cam[0]) / 1e9:.1f} s, turntable {speed:.2f} deg/s "
+            f"(commanded {speed_deg_s:g}), frames span {a[-1] - a[0]:.1f} deg of rotation")
 
 
 def stream_host_ranges(store: str | Path) -> dict[str, tuple[int, int, int]]:
@@ -351,7 +424,7 @@ def _run_row(spec: Any, out: Path, analyze: Callable[..., Any] | None, log: Log,
     log("  analysing the recorded store (poses from total station + IMU, row split, segmentation, traits)")
     t0 = time.monotonic()
     adir = out / "analysis" / "row"
-    ares = analyze(res.path, adir)
+    ares = _analyze_safely(analyze, res.path, adir)
     t_an = round(time.monotonic() - t0, 1)
     found = {p.plant_id: p for p in ares.plants}
     for oc in outcomes:
@@ -411,13 +484,13 @@ def run_demo(spec_path: str | Path | None, out_dir: str | Path, *, log: Log = pr
 
     t_start = time.monotonic()
     spec = load_demo_spec(spec_path)
-    if spec.rig.kind not in ("turntable", "row"):
+    kind = spec.rig.kind
+    if kind not in ("turntable", "turntable-continuous", "row"):
         from phenorig.daemon.errors import SessionError
 
         msg = (
-            f"the demo records step-and-shoot turntable and row specs through the daemon; this spec's rig kind is "
-            f"{spec.rig.kind!r}. Use `[rig] kind = \"turntable\"` or `\"row\"`, or write a simulated store directly "
-            "with the simulator"
+            f"the demo records turntable, turntable-continuous and row specs through the daemon; this spec's rig kind is "
+            f"{kind!r}. Use `[rig] kind = \"turntable\"`, `\"turntable-continuous\"` or `\"row\"`"
         )
         raise SessionError(msg, reason="unsupported spec")
     out = Path(out_dir)
@@ -426,13 +499,16 @@ def run_demo(spec_path: str | Path | None, out_dir: str | Path, *, log: Log = pr
     outcomes: list[PlantOutcome] = []
     traits_parts: list[Path] = []
     leaves_parts: list[Path] = []
-    if spec.rig.kind == "row":
+    if kind == "row":
         outcomes, adirs = _run_row(spec, out, analyze, log, keep_fixtures)
         traits_parts = [d / "traits.csv" for d in adirs]
         leaves_parts = [d / "leaves.csv" for d in adirs]
-    for i, pspec in enumerate(spec.plants if spec.rig.kind == "turntable" else ()):
+    continuous = kind == "turntable-continuous"
+    for i, pspec in enumerate(spec.plants if kind != "row" else ()):
         oc = PlantOutcome(pspec.id)
-        log(f"[{i + 1}/{len(spec.plants)}] plant {pspec.id} ({pspec.species}, {pspec.leaves} leaves): simulating {spec.rig.views} views")
+        what = (f"a continuous turn at {spec.rig.rotation_deg_s:g} deg/s, {spec.rig.fps} fps" if continuous
+                else f"{spec.rig.views} views")
+        log(f"[{i + 1}/{len(spec.plants)}] plant {pspec.id} ({pspec.species}, {pspec.leaves} leaves): simulating {what}")
         t0 = time.monotonic()
         sim = simulate_turntable(spec, i)
         truth_dir = out / "truth" / pspec.id
@@ -442,17 +518,27 @@ def run_demo(spec_path: str | Path | None, out_dir: str | Path, *, log: Log = pr
         fixture = out / "fixtures" / pspec.id / "d435i.db3"
         if fixture.exists():
             fixture.unlink()
-        _write_fixture(sim, fixture, log)
+        if continuous:
+            _write_continuous_fixture(sim, fixture, log)
+        else:
+            _write_fixture(sim, fixture, log)
         oc.timings_s["simulate"] = round(time.monotonic() - t0, 1)
-        log(f"  recording through the daemon session code: turntable=fake+zaber://, d435i=realsense+file://{fixture.name}")
         t0 = time.monotonic()
-        res = _record(spec, i, fixture, out / "stores", log)
+        if continuous:
+            log(f"  recording through the daemon's continuous session: turntable=fake+zaber:// turning at "
+                f"{spec.rig.rotation_deg_s:g} deg/s, d435i=realsense+file://{fixture.name}?real_time=1")
+            res = _record_continuous(spec, i, fixture, out / "stores", log)
+        else:
+            log(f"  recording through the daemon session code: turntable=fake+zaber://, d435i=realsense+file://{fixture.name}")
+            res = _record(spec, i, fixture, out / "stores", log)
         oc.timings_s["record"] = round(time.monotonic() - t0, 1)
         oc.store, oc.record_status, oc.record_reason = res.path, res.status, res.reason
         cam = res.streams.get("cameras/d435i", {})
         oc.frames = int(cam.get("written", 0))
         oc.dropped = sum(int(s.get("dropped_total", 0)) for s in res.streams.values())
         log(f"  store {res.path}: {res.status}, {oc.frames} framesets, {oc.dropped} dropped")
+        if continuous:
+            log(f"    {continuous_summary(res.path, float(spec.rig.rotation_deg_s))}")
         if not keep_fixtures:
             shutil.rmtree(fixture.parent, ignore_errors=True)
         if analyze is None:
@@ -461,15 +547,20 @@ def run_demo(spec_path: str | Path | None, out_dir: str | Path, *, log: Log = pr
             continue
         log("  analysing the recorded store (reconstruction, segmentation, traits)")
         t0 = time.monotonic()
-        ares = analyze(res.path, out / "analysis" / pspec.id)
+        adir = out / "analysis" / pspec.id
+        ares = _analyze_safely(analyze, res.path, adir)
         oc.timings_s["analyse"] = round(time.monotonic() - t0, 1)
         oc.analysis_status = ares.status
-        if ares.plants:
-            p = ares.plants[0]
+        found = {p.plant_id: p for p in ares.plants}
+        p = found.get(pspec.id) or (ares.plants[0] if len(ares.plants) == 1 else None)
+        if p is not None:
             oc.traits = {name: getattr(p, name, math.nan) for name in TRAITS}
-        traits_parts.append(out / "analysis" / pspec.id / "traits.csv")
-        leaves_parts.append(out / "analysis" / pspec.id / "leaves.csv")
-        log(f"  analysis: {ares.status} ({oc.timings_s['analyse']:.0f} s)")
+        elif ares.plants:
+            oc.analysis_status = f"{ares.status}; {len(ares.plants)} plants found, none is {pspec.id}"
+        traits_parts.append(adir / "traits.csv")
+        leaves_parts.append(adir / "leaves.csv")
+        log(f"  analysis: {oc.analysis_status} ({oc.timings_s['analyse']:.0f} s)"
+            + (f"; problems: {'; '.join(ares.problems)}" if getattr(ares, "problems", None) else ""))
         outcomes.append(oc)
     result = DemoResult(str(out), outcomes, analyze is not None, note)
     if traits_parts:

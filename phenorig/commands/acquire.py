@@ -28,6 +28,9 @@ def add_session_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--speed", type=float, default=None, help="continuous: turntable speed in deg/s (0: none)")
     parser.add_argument("--duration", type=float, default=None, help="continuous: stop after S seconds (0: no limit)")
     parser.add_argument("--frames", type=int, default=None, help="continuous: stop after N framesets of the first camera")
+    parser.add_argument("--plants", default=None, metavar="ID,ID,...",
+                        help="continuous row session: plant ids in order along the row (default: [session] plants)")
+    parser.add_argument("--genotypes", default=None, metavar="G,G,...", help="one genotype per --plants entry")
 
 
 def request_params(args: argparse.Namespace) -> dict:
@@ -47,6 +50,8 @@ def request_params(args: argparse.Namespace) -> dict:
             "speed_deg_s": args.speed,
             "duration_s": args.duration,
             "frames": args.frames,
+            "plants": args.plants,
+            "genotypes": args.genotypes,
         }.items()
         if v is not None
     }

@@ -8,11 +8,11 @@ import tempfile
 import time
 
 NAME = "demo"
-HELP = "simulate a turntable session or a row pass (--spec), record it with the daemon code, analyse it, compare with truth"
+HELP = "simulate a turntable session (step-and-shoot or continuous) or a row pass (--spec), record it with the daemon code, analyse it, compare with truth"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--spec", default=None, help="simulator spec TOML, [rig] kind turntable or row (default: one maize plant, 36 views, D435i 640x480)")
+    parser.add_argument("--spec", default=None, help="simulator spec TOML, [rig] kind turntable, turntable-continuous or row (default: one maize plant, 36 views, D435i 640x480)")
     parser.add_argument("--out", default=None, help="output directory (default: a new directory under /tmp)")
     parser.add_argument("--no-fixtures", action="store_true", help="delete the intermediate device recordings (.db3, transcripts) afterwards")
 

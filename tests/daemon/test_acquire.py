@@ -28,10 +28,12 @@ def test_continuous_on_a_recording_ends_when_the_recording_ends(tmp_path, record
     rc = main([
         "acquire", "--device", f"cam=realsense+file://{recording}?real_time=0", "--session", "continuous",
         "--duration", "0", "--plant", "R1", "--campaign", "cli", "--out", str(tmp_path), "--quiet",
+        "--plants", "p1,p2,p3", "--genotypes", "B73,,Mo17",
     ])
     assert rc == 0, capsys.readouterr()
     store = next((tmp_path / "cli").glob("*_R1.zarr"))
     r = SessionReader(store)
+    assert r.metadata["plants"] == ["p1", "p2", "p3"] and r.metadata["genotypes"] == ["B73", "", "Mo17"]
     cam = r.stream("cameras/cam")
     assert len(cam) == 150  # every recorded frameset, none dropped
     assert np.array_equal(cam["frame_number"][:], np.arange(1, 151))

@@ -49,12 +49,13 @@ def test_demo_records_through_the_session_and_says_when_analysis_is_missing(tmp_
     assert not (tmp_path / "out" / "traits.csv").exists()
 
 
-def test_unsupported_rig_kind_is_refused_plainly(tmp_path):
-    spec = tmp_path / "continuous.toml"
-    spec.write_text(SPEC.replace('kind = "turntable"', 'kind = "turntable-continuous"'))
-    from phenorig.daemon.errors import SessionError
+def test_unknown_rig_kind_is_refused_plainly(tmp_path):
+    # every simulator rig kind is recorded (turntable-continuous: test_demo_continuous.py); another is refused
+    spec = tmp_path / "spinning.toml"
+    spec.write_text(SPEC.replace('kind = "turntable"', 'kind = "carousel"'))
+    from phenorig.sim.errors import SimError
 
-    with pytest.raises(SessionError, match="step-and-shoot turntable and row"):
+    with pytest.raises(SimError, match="kind in \\[rig\\] must be one of turntable, turntable-continuous, row"):
         demo.run_demo(spec, tmp_path / "o", log=lambda m: None)
 
 

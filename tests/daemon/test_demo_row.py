@@ -46,8 +46,10 @@ def _check_row_store(out):
     assert len(stores) == 1 and check_store(stores[0]).ok
     r = SessionReader(stores[0])
     assert r.status == "complete" and r.kind == "continuous"
-    assert r.metadata["plants"] == ["r1", "r2", "r3"]
+    assert r.metadata["plants"] == ["r1", "r2", "r3"] and r.metadata["genotypes"] == ["G1", "G1", "G2"]
     assert set(r.config["platform"]) == {"prism_lever_m", "cam2platform", "site_axes"}
+    assert np.asarray(r.config["platform"]["cam2platform"]).shape == (4, 4)
+    assert "config_warning" not in [e["kind"] for e in r.events()]
     assert r.config["sim"]["rig"]["kind"] == "row"
     assert r.config["devices"]["vn100"].startswith("replay+vectornav://") and "rate=1" in r.config["devices"]["vn100"]
     assert r.config["devices"]["totalstation"].startswith("replay+nmea-ts://")

@@ -54,6 +54,7 @@ def test_realsense_unplug_mid_turntable_session_reconnects_and_records_the_gap(t
     assert "disconnect" in kinds and "reconnect" in kinds
     cam = r.stream("cameras/cam")
     assert list(cam["stop_index"][:]) == [0, 1, 2, 3, 4]  # every stop captured despite the unplug
+    assert list(cam["missing"][:]) == [0] * 5  # the recording delivered colour and depth in every frameset
     numbers = cam["frame_number"][:]
     assert np.all(np.diff(numbers) > 0)  # the resumed recording does not repeat frames
     assert cam.attrs["device_counters"]["reconnects"] == 1

@@ -68,7 +68,7 @@ def test_stuck_reader_is_restarted(opener):
         wedged.wedged.set()  # the SDK call never returns
         assert _until(lambda: cam.stuck_for() > 0)
         assert _until(lambda: cam.restarts > 0, timeout=4)  # the rig's monitor restarts it
-        assert cam.restarts == 1 and plug.opens == 2
+        assert _until(lambda: plug.opens == 2) and cam.restarts == 1  # reopened by the new reader thread
         assert _until(lambda: cam.state == OK)
         frames = cam.frames
         assert _until(lambda: cam.frames > frames + 3)

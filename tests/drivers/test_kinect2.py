@@ -179,4 +179,5 @@ def test_real_time_fake_keeps_the_recorded_pace(archive: dict) -> None:
     assert len(framesets) == 4
     assert elapsed >= 3 * 0.033  # frames 33.4 ms apart in the archive
     hosts = np.diff([fs.t_host_ns for fs in framesets])
-    assert (hosts > 25_000_000).all()
+    # paced against the archive's clock: one late frame may be followed by a short gap, the median may not
+    assert np.median(hosts) > 25_000_000
