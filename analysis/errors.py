@@ -45,3 +45,7 @@ class CampaignError(AnalysisError):
 
 class NoSessionsError(CampaignError, FileNotFoundError):
     """None of the inputs is or contains a phenorig session store."""
+
+
+class TurntableStreamError(AnalysisError):
+    """A continuous turntable session has no turntable angles, or they do not cover the camera frames."""

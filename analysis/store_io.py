@@ -8,8 +8,9 @@ moving-platform recording) from either camera (D435i, Kinect v2) through
 View selection:
 - step-and-shoot turntable (camera extra field ``stop_index``): one frame per stop, the last one
   recorded at the stop (the table has settled longest);
-- otherwise with a turntable angle (camera extra ``angle_deg`` or the ``turntable`` stream,
-  interpolated in host time): a frame every ``turntable_step_deg``;
+- continuous rotation (camera extra ``angle_deg``, or the ``turntable`` stream interpolated at each
+  frame's time, clock fit applied): ``360 / turntable_step_deg`` views evenly by angle on the first
+  turn (:mod:`phenorig.analysis.reconstruct.continuous`, which also decides turntable vs platform);
 - moving platform: every frame (the platform stage selects by travelled distance, seed 003).
 """
 
@@ -84,31 +85,30 @@ class Session:
         return self.reader.streams
 
 
-def _turntable_angles(reader: SessionReader, cam_stream: Any, frame_t: np.ndarray) -> np.ndarray | None:
-    if "angle_deg" in cam_stream.fields:
-        a = cam_stream["angle_deg"][:].astype(np.float64)
-        if np.all(np.isfinite(a)):
-            return a
-    if "turntable" in reader.streams:
-        tt = reader.stream("turntable")
-        if len(tt) >= 1 and "angle_deg" in tt.fields:
-            t = tt.t_host_ns.astype(np.float64)
-            a = tt["angle_deg"][:].astype(np.float64)
-            ok = np.isfinite(a)
-            if ok.sum() >= 1:
-                return np.interp(frame_t.astype(np.float64), t[ok], np.unwrap(a[ok], period=360.0))
-    return None
+def _complete_framesets(s: Any) -> np.ndarray:
+    """Bool per frame: the device delivered colour and depth (the ``missing`` mask of
+    docs/store-format.md; the slot of a missing image holds zeros, which must not pass for data).
+    Stores without the field (the simulator's, older daemons') count as complete."""
+    if "missing" not in s.fields:
+        return np.ones(len(s), dtype=bool)
+    return (s["missing"][:].astype(np.uint8) & 0b011) == 0
 
 
 def open_session(
-    store_path: str | Path, camera: str | None = None, turntable_step_deg: float = 10.0, min_views: int = 1
+    store_path: str | Path, camera: str | None = None, turntable_step_deg: float = 10.0, min_views: int = 1,
+    continuous: Any = None,
 ) -> Session:
     """Open ``store_path`` for reconstruction.
+
+    ``continuous``: a :class:`~phenorig.analysis.reconstruct.continuous.ContinuousParams` for
+    continuous sessions (default: ``360 / turntable_step_deg`` views per turn).
 
     Raises:
         phenorig.store.StoreError: not a store, damaged (from SessionReader).
         NoCameraStreamError: no camera stream, the named camera is absent, or it has no depth.
         TooFewViewsError: fewer than ``min_views`` frames / stops.
+        TurntableStreamError: a continuous turntable session without angles, or angles not
+            covering its frames.
         CalibrationError: the camera's calibration attrs are missing or malformed.
     """
     reader = SessionReader(store_path)
@@ -133,21 +133,38 @@ def open_session(
     if n < min_views:
         msg = f"{store_path}: camera {camera!r} has {n} committed frames, need >= {min_views}; record a longer session"
         raise TooFewViewsError(msg)
+    # lazy: store_io must not import the reconstruct package (which imports store_io) at import time
+    from phenorig.analysis.reconstruct import continuous as cont
+
     frame_t = s.t_host_ns
-    angles = _turntable_angles(reader, s, frame_t)
     kind = reader.kind
-    if "stop_index" in s.fields:
-        stops = s["stop_index"][:].astype(np.int64)
-        last = {int(v): i for i, v in enumerate(stops) if v >= 0}  # the last frame at each stop
+    stops = s["stop_index"][:].astype(np.int64) if "stop_index" in s.fields else None
+    usable = _complete_framesets(s)
+    info: dict[str, Any] = {"camera_info": dict(s.attrs.get("info") or {}), "frames": n,
+                            "incomplete_framesets": int((~usable).sum())}
+    angles = None
+    if stops is not None and (stops >= 0).any():
+        # step-and-shoot: the last frame at each stop (the table has settled longest)
+        last = {int(v): i for i, v in enumerate(stops) if v >= 0 and usable[i]}
         selected = np.array([last[k] for k in sorted(last)], dtype=np.int64)
-    elif angles is not None:
-        # continuous rotation: the first frame past every turntable_step_deg of rotation
-        rel = np.abs(angles - angles[0])
-        targets = np.arange(0, min(rel.max(), 360 - 1e-6) + 1e-9, turntable_step_deg)
-        selected = np.unique(np.searchsorted(rel, targets - 1e-6))  # the first frame at or past each step
-        selected = selected[selected < n]
+        a = s["angle_deg"][:].astype(np.float64) if "angle_deg" in s.fields else None
+        if a is None or not np.all(np.isfinite(a[selected])):
+            track = cont.angle_track(reader)  # the stop's reading: the table stands, clamping is safe
+            a = None if track is None else np.interp(frame_t.astype(np.float64), track[0].astype(np.float64), track[1])
+        angles = None if a is None else a[selected]
     else:
-        selected = np.arange(n, dtype=np.int64)
+        # continuous rotation (or a moving platform): reconstruct/continuous.py
+        cp = continuous or cont.ContinuousParams(views=max(2, int(round(360.0 / turntable_step_deg))))
+        fa = cont.frame_angles(reader, s, cp)
+        if cont.require_coverage(fa, str(store_path), cont.expects_turntable(reader.config), cp):
+            assert fa is not None
+            selected = cont.select_views(fa, cp, usable)
+            angles = fa.angle_deg[selected]
+            frame_t = fa.t_ns
+            info["continuous"] = {"angle_source": fa.source, "time_source": fa.time_source, "views_per_turn": cp.views,
+                                  "rotation_deg": round(fa.span_deg(), 3), **fa.info}
+        else:
+            selected = np.flatnonzero(usable).astype(np.int64)
     if len(selected) < min_views:
         msg = f"{store_path}: only {len(selected)} usable views (need >= {min_views}); record more stops or frames"
         raise TooFewViewsError(msg)
@@ -159,7 +176,7 @@ def open_session(
         model=model,
         frame_t_ns=frame_t,
         selected=selected,
-        angles_deg=None if angles is None else angles[selected],
+        angles_deg=angles,
         has_color="color" in s.fields,
-        info={"camera_info": dict(s.attrs.get("info") or {}), "frames": n},
+        info=info,
     )

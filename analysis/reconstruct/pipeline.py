@@ -2,7 +2,8 @@
 
 Stages (each timed and counted in the report): read + deproject every view (early voxel
 down-sampling keeps a 36-view 1280x720 session small) -> poses (turntable: axis + angles + colored
-ICP pose graph; platform: total station + IMU, or seed 003's SIFT odometry) -> merge + voxel grid
+ICP pose graph; continuous rotation: views selected evenly by angle from the frames first,
+reconstruct/continuous.py; platform: total station + IMU, or seed 003's SIFT odometry) -> merge + voxel grid
 (seed 003: 1 mm) -> statistical (seed 004) and radius (seed 003) outlier removal -> RANSAC soil plane
 and Rodrigues levelling (seed 002 eq. 1-6) -> pot / plate removal -> Euclidean background removal
 (seed 001) -> optional colour filter (seed 001 / 002 / 003).
@@ -40,7 +41,8 @@ from phenorig.analysis.filters import (
 from phenorig.analysis.filters._util import select
 from phenorig.analysis.reconstruct import platform as plat
 from phenorig.analysis.reconstruct.axis import CharucoBoard, TurntableAxis, calibrate_axis_charuco, estimate_axis_from_data
-from phenorig.analysis.reconstruct.registration import Edge, RegistrationParams, prepare, register_views
+from phenorig.analysis.reconstruct.continuous import ContinuousParams
+from phenorig.analysis.reconstruct.registration import Edge, RegistrationParams, deterministic_threads, prepare, register_views
 from phenorig.analysis.reconstruct.turntable import angular_coverage_deg, crop_cylinder, initial_poses, merge
 from phenorig.analysis.store_io import Session, open_session
 
@@ -75,6 +77,7 @@ class ReconstructParams:
     refine: bool = True
     min_views: int = 3
     turntable_step_deg: float = 10.0
+    continuous: ContinuousParams | None = None  # continuous rotation; None: 360 / turntable_step_deg views per turn
     crop_radius_m: float = 0.35
     crop_z_m: tuple[float, float] = (-0.08, 1.6)
     output_voxel_m: float = 0.001  # seed 003
@@ -90,6 +93,7 @@ class ReconstructParams:
     platform_step_m: float = 0.05
     platform_icp: bool = False  # optional: ICP on flat rows slides along the track (see docs)
     platform: dict[str, Any] | None = field(default=None, hash=False)  # overrides config["platform"]
+    threads: int | None = 1  # Open3D threads; 1: bit-identical output run to run (registration.deterministic_threads)
 
     def __post_init__(self) -> None:
         if self.color_filter not in COLOR_FILTERS:
@@ -154,7 +158,8 @@ def _board_from_config(config: dict[str, Any]) -> CharucoBoard | None:
 
 def _charuco_axis(store: str, params: ReconstructParams) -> TurntableAxis:
     """Axis from a calibration session (every frame's colour image and turntable angle)."""
-    cal = open_session(store, params.camera, turntable_step_deg=params.turntable_step_deg, min_views=3)
+    cal = open_session(store, params.camera, turntable_step_deg=params.turntable_step_deg, min_views=3,
+                       continuous=params.continuous)
     if cal.angles_deg is None or not cal.has_color:
         msg = f"calibration session {store} has no turntable angles or no colour frames; record it with the turntable and colour on"
         raise CalibrationError(msg)
@@ -540,10 +545,21 @@ def reconstruct_session(store_path: str | Path, params: ReconstructParams = Reco
         CalibrationError: camera calibration attrs unusable, or the turntable axis calibration /
             estimate failed.
         RegistrationError: too few views passed registration, or no soil plane.
+        TurntableStreamError: a continuous turntable session without a turntable stream, or whose
+            angles do not cover its frames (reconstruct/continuous.py).
         phenorig.store.StoreError: the store is missing or damaged.
+
+    Open3D runs on ``params.threads`` threads (default 1) for the whole call, so the same store
+    gives bit-identical output run to run (registration.deterministic_threads).
     """
+    with deterministic_threads(params.threads):
+        return _reconstruct_session(store_path, params)
+
+
+def _reconstruct_session(store_path: str | Path, params: ReconstructParams) -> ReconstructionResult:
     timer = _Timer()
-    sess = open_session(store_path, params.camera, turntable_step_deg=params.turntable_step_deg, min_views=1)
+    sess = open_session(store_path, params.camera, turntable_step_deg=params.turntable_step_deg, min_views=1,
+                        continuous=params.continuous)
     report: dict[str, Any] = {
         "store": str(store_path),
         "session_id": sess.session_id,
@@ -556,7 +572,18 @@ def reconstruct_session(store_path: str | Path, params: ReconstructParams = Reco
     report["stride"] = effective_stride(params, sess)
     turntable = sess.angles_deg is not None
     report["rig"] = "turntable" if turntable else "platform"
+    if "continuous" in sess.info:
+        report["continuous"] = sess.info["continuous"]
     if turntable and len(sess) < params.min_views:
+        if "continuous" in sess.info:
+            c = sess.info["continuous"]
+            msg = (
+                f"{store_path}: continuous turntable session gives {len(sess)} views, need >= {params.min_views}: "
+                f"the plate turned {c['rotation_deg']:.1f} deg over the {c['frames'] - c.get('frames_without_angle', 0)} "
+                f"frames with an angle ({c.get('frames_without_angle', 0)} of {c['frames']} outside the turntable stream); "
+                "record a full turn with the turntable polled throughout, or raise continuous.views"
+            )
+            raise TooFewViewsError(msg)
         msg = (
             f"{store_path}: turntable session has {len(sess)} views, need >= {params.min_views} "
             "for fusion; record more stops (e.g. 36 x 10 deg)"

@@ -8,6 +8,8 @@ Convention (Open3D's): a view's ``pose`` maps its points into the common frame
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,6 +69,30 @@ class RegistrationParams:
     agree_m: float = 0.008  # RMS point displacement, prior vs ICP
     agree_deg: float = 15.0
     max_disagree_fraction: float = 0.25
+
+
+@contextlib.contextmanager
+def deterministic_threads(n: int | None) -> Iterator[None]:
+    """Limit Open3D's (TBB) threads to ``n`` inside the block, then lift the limit (None: leave as is).
+
+    With several threads Open3D is not reproducible run to run: ICP sums its normal equations in a
+    parallel reduction whose order follows the thread scheduling (~1e-15 differences), and RANSAC
+    ``segment_plane`` draws its samples from one generator shared by the threads, so the seed fixes
+    the draws but not which iteration gets them. Both are amplified downstream: measured on one
+    simulated continuous session over 4 processes, the soil height of the first merge moved (dozens
+    of points per view more or less above it for registration) and one colored-ICP edge converged
+    elsewhere (fitness 0.11 lower), sending the views through the pose graph: 60906 vs 62353 plant
+    points, 1.3 vs 1.7 mm median distance to the truth. With one thread every run is bit-identical.
+    The limit is process-wide in Open3D, hence lifted on exit.
+    """
+    if n is None:
+        yield
+        return
+    o3d.utility.set_max_threads(int(n))
+    try:
+        yield
+    finally:
+        o3d.utility.set_max_threads(0)
 
 
 @dataclass

@@ -240,3 +240,25 @@ def test_pose_graph_keeps_a_good_prior_and_corrects_a_slipped_stop():
     assert err(init, 3) > 0.03
     assert err(poses, 3) < 0.004
     assert max(err(poses, i) for i in range(8)) < 0.004
+
+
+def test_view_selection_skips_framesets_the_device_did_not_complete(tmp_path):
+    """A frameset recorded with its colour image missing (``missing`` bit 1, zeros in the slot)
+    is never chosen as a stop's view: the previous complete frame at that stop is."""
+    from phenorig.analysis.store_io import open_session
+    from phenorig.store import SessionWriter
+
+    path = tmp_path / "s.zarr"
+    with SessionWriter(path, kind="turntable", metadata={"plant_id": "P"}, config={}, fsync=False, autoflush=False) as w:
+        cam = w.add_camera("d435i", color_shape=(48, 64, 3), depth_shape=(48, 64), calibration=calib(), color_codec="lossless",
+                           extra_fields={"missing": ("u1", ()), "stop_index": ("i4", ()), "angle_deg": ("f8", ())})
+        #          stop 0    stop 1: last frame lost its colour    stop 2: depth lost
+        plan = [(0, 0), (0, 0), (1, 0), (1, 1), (2, 0), (2, 2)]
+        for i, (stop, missing) in enumerate(plan):
+            color = np.zeros((48, 64, 3), np.uint8) if missing & 1 else np.full((48, 64, 3), 90, np.uint8)
+            depth = np.zeros((48, 64), np.uint16) if missing & 2 else np.full((48, 64), 700, np.uint16)
+            cam.append(t_host_ns=10**9 + i * 10**8, t_device_ns=i, frame_number=i, color=color, depth=depth,
+                       missing=missing, stop_index=stop, angle_deg=stop * 10.0)
+    ses = open_session(path)
+    assert list(ses.selected) == [1, 2, 4]
+    assert ses.info["incomplete_framesets"] == 2
