@@ -7,6 +7,7 @@ import dataclasses
 
 from phenorig.analysis.errors import CalibrationError
 from phenorig.analysis.reconstruct.axis import CharucoBoard
+from phenorig.analysis.reconstruct.continuous import ContinuousParams
 from phenorig.analysis.reconstruct.pipeline import ReconstructParams, reconstruct_session, save_result
 from phenorig.analysis.reconstruct.registration import RegistrationParams
 
@@ -24,9 +25,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stride", type=int, default=None, help="deproject every Nth pixel (default: from the depth focal length, 2 at 1280x720, 1 for Kinect v2 / 640x480)")
     parser.add_argument("--voxel", type=float, default=None, help="output voxel size in m (default 0.001, seed 003)")
     parser.add_argument("--reg-voxel", type=float, default=None, help="registration voxel in m (default 0.004)")
+    parser.add_argument("--views", type=_views, default=None,
+                        help="continuous-rotation sessions: views per turn selected evenly by angle (default 36)")
     parser.add_argument("--no-refine", action="store_true", help="skip colored ICP: poses from angles / pose streams only")
     parser.add_argument("--color-filter", choices=("auto", "none", "table1", "g_minus_r", "exg_otsu"), default=None)
     parser.add_argument("--scene", action="store_true", help="also write the levelled scene (soil, pot) as scene_cloud.ply")
+
+
+def _views(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 2:
+        msg = f"{text!r}: give the number of views per turn, an integer >= 2 (default 36)"
+        raise argparse.ArgumentTypeError(msg)
+    return n
 
 
 def _board(text: str | None) -> CharucoBoard | None:
@@ -54,6 +68,8 @@ def run(args: argparse.Namespace) -> int:
         "output_voxel_m": args.voxel,
         "color_filter": args.color_filter,
     }
+    if args.views is not None:
+        changes["continuous"] = ContinuousParams(views=args.views)
     params = dataclasses.replace(base, registration=reg, refine=not args.no_refine, **{k: v for k, v in changes.items() if v is not None})
     result = reconstruct_session(args.store, params)
     paths = save_result(result, args.out, scene=args.scene)
