@@ -6,6 +6,9 @@ Two modes:
   (``phenorig.sim.writers.write_session_store``: rendering through the D435i / Kinect v2 models),
   analysed by ``phenorig.analysis.session.analyze_session`` (reconstruction + segmentation + traits)
   and compared with the ``truth.json`` written next to the store. Slow: ~2-3 min per session here.
+* ``--mode clouds``: re-measures the fused clouds (``organs.ply``) that an earlier ``--mode stores``
+  run left in ``--work``, against the same truth: segmentation + traits only, for fast iteration on
+  the trait estimators (``--leaf-area strip|poisson|mls`` picks the leaf area method).
 * ``--mode mesh``: the same plants, but the cloud is sampled directly from the plant mesh with
   Gaussian noise of the fused cloud's size (``--noise-mm``); isolates segmentation + traits from
   rendering and reconstruction. ~5 s per plant.
@@ -113,6 +116,42 @@ def _run_case_stores(case: dict[str, Any], work: str, views: int, resolution: tu
     return {"case": case, "rows": rows, "t_sim_s": t_sim, "t_analyze_s": time.perf_counter() - t1}
 
 
+def _read_ply_xyz(path: Path) -> np.ndarray:
+    """x, y, z of the binary PLY that ``analyze_session`` writes (organs.ply)."""
+    raw = path.read_bytes()
+    end = raw.index(b"end_header\n") + len(b"end_header\n")
+    header = raw[:end].decode("ascii").splitlines()
+    n = int(next(h for h in header if h.startswith("element vertex")).split()[-1])
+    types = {"float": "<f4", "uchar": "u1", "int": "<i4", "double": "<f8"}
+    dt = [(h.split()[2], types[h.split()[1]]) for h in header if h.startswith("property")]
+    rec = np.frombuffer(raw[end:], dtype=dt, count=n)
+    return np.column_stack([rec["x"], rec["y"], rec["z"]]).astype(np.float64)
+
+
+def _run_case_clouds(case: dict[str, Any], work: str, leaf_area: str | None, margin_mm: dict[str, float] | None = None) -> dict[str, Any]:
+    from phenorig.analysis.traits.plant import PlantParams, measure_plant
+
+    tag = f"{case['rig']}_{case['sensor']}_{case['species']}_{case['seed']}"
+    sim_dir = Path(work) / "sim" / tag
+    params = replace(PlantParams(), species=case["species"])
+    if leaf_area:
+        params = replace(params, leaf=replace(params.leaf, area=leaf_area))
+    if margin_mm and case["sensor"] in margin_mm:
+        params = replace(params, leaf=replace(params.leaf, margin_offset_m=margin_mm[case["sensor"]] / 1000.0))
+    rows = []
+    t0 = time.perf_counter()
+    for ply in sorted((Path(work) / "out" / tag).glob("*/organs.ply")):
+        if case["rig"] == "row":
+            continue  # rows need the row split; use --mode stores
+        pid = ply.parent.name
+        tf = sim_dir / pid / "truth.json"
+        truth = json.loads(tf.read_text()) if tf.exists() else None
+        p = measure_plant(_read_ply_xyz(ply), params, plant_id=pid)
+        axis = np.array([*p.segmentation.stem.centre_xy, 0.0]) if p.segmentation is not None else np.zeros(3)
+        rows.append(_compare(case, p, truth, axis, invariant=True))
+    return {"case": case, "rows": rows, "t_analyze_s": time.perf_counter() - t0}
+
+
 def _sample(model: Any, n: int, noise_m: float, rng: np.random.Generator) -> np.ndarray:
     v, t = model.vertices, model.triangles[model.labels >= 1]
     a = np.linalg.norm(np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]]), axis=1) / 2
@@ -124,7 +163,7 @@ def _sample(model: Any, n: int, noise_m: float, rng: np.random.Generator) -> np.
     return p + rng.normal(0, noise_m, p.shape)
 
 
-def _run_case_mesh(case: dict[str, Any], n_points: int, noise_mm: dict[str, float]) -> dict[str, Any]:
+def _run_case_mesh(case: dict[str, Any], n_points: int, noise_mm: dict[str, float], leaf_area: str | None = None) -> dict[str, Any]:
     from phenorig.analysis.segment.row import split_row
     from phenorig.analysis.traits.plant import PlantParams, measure_plant
     from phenorig.sim.plants import build_plant, plant_rng
@@ -135,6 +174,8 @@ def _run_case_mesh(case: dict[str, Any], n_points: int, noise_mm: dict[str, floa
     noise = noise_mm[case["sensor"]] / 1000.0
     models = [build_plant(p, plant_rng(spec.rig.seed, i)) for i, p in enumerate(spec.plants)]
     params = replace(PlantParams(), species=case["species"])
+    if leaf_area:
+        params = replace(params, leaf=replace(params.leaf, area=leaf_area))
     rows = []
     t0 = time.perf_counter()
     if case["rig"] == "row":
@@ -197,6 +238,9 @@ def _compare(case: dict[str, Any], p: Any, truth: dict[str, Any] | None, offset:
         for lf in row["leaves"]:
             lf["azimuth_deg"] = ((lf["azimuth_deg"][0] - rot) % 360.0, lf["azimuth_deg"][1])
     row["leaves_matched"] = len(pairs)
+    matched = {t["leaf_index"] for _, t in pairs}
+    row["leaves_missed"] = [t["leaf_index"] for t in truth["leaves"] if t["leaf_index"] not in matched]
+    row["leaves_unmatched_found"] = len(p.leaves) - len(pairs)
     return row
 
 
@@ -252,6 +296,23 @@ def _fmt(v: float | None, pct: bool = False) -> str:
     return f"{v:.2f}" if pct else f"{v:.4g}"
 
 
+def print_per_plant(results: list[dict[str, Any]]) -> None:
+    """One line per plant: leaf count found / true, the true leaves no found leaf matched (by tip),
+    found leaves matching no true leaf, and the stem diameter against the truth (``--per-plant``)."""
+    print("\nper plant: leaves found/true, missed true leaves, unmatched found leaves, stem diameter mm (error)")
+    for res in results:
+        for r in res["rows"]:
+            if "traits" not in r:
+                print(f"  {r.get('plant_id', '?'):<12} {r.get('status', '')}")
+                continue
+            c = r["case"]
+            nf, nt = r["leaf_count"]
+            est, tru = r["traits"]["stem_diameter_m"]
+            sd = f"{1000 * est:5.2f}/{1000 * tru:5.2f} ({100 * (est - tru) / tru:+.0f} %)" if tru and est is not None and np.isfinite(est) else "-"
+            print(f"  {c['sensor']:<10}{c['species']:<11}{r['plant_id']:<10} {nf:>2}/{nt:<2} {'ok ' if nf == nt else 'BAD'} missed {r['leaves_missed']}"
+                  f" unmatched {r['leaves_unmatched_found']}  stem {sd}  {'' if r['status'] == 'ok' else r['status'][:60]}")
+
+
 def print_report(summary: dict[str, Any], meta: dict[str, Any]) -> None:
     print(f"accuracy benchmark — mode {meta['mode']}, {meta['plants']} plants, {meta['elapsed_s']:.0f} s")
     for g, s in summary.items():
@@ -284,7 +345,9 @@ def print_report(summary: dict[str, Any], meta: dict[str, Any]) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--mode", choices=("stores", "mesh"), default="stores")
+    ap.add_argument("--mode", choices=("stores", "mesh", "clouds"), default="stores")
+    ap.add_argument("--margin-offset-mm", default=None, help="clouds mode: LeafParams.margin_offset_m per sensor, e.g. d435i=1.0")
+    ap.add_argument("--leaf-area", default=None, choices=("auto", "strip", "poisson", "mls"), help="mesh/clouds modes: leaf area method (default LeafParams')")
     ap.add_argument("--maize", type=int, default=20)
     ap.add_argument("--beets", type=int, default=5)
     ap.add_argument("--row", type=int, default=10)
@@ -296,6 +359,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--work", default=None, help="stores mode: directory for stores and outputs (kept; reused)")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--per-plant", action="store_true", help="also print one diagnostics line per plant (leaf matches, stem diameter)")
     a = ap.parse_args(argv)
     plan = cases(a.maize, a.beets, a.row, tuple(a.sensors.split(",")))
     noise = {kv.split("=")[0]: float(kv.split("=")[1]) for kv in a.noise_mm.split(",")}
@@ -305,8 +369,13 @@ def main(argv: list[str] | None = None) -> int:
         if a.mode == "stores":
             res_wh = tuple(int(x) for x in a.resolution.split("x")) if a.resolution else None
             futs = [pool.submit(_run_case_stores, c, work, a.views, res_wh) for c in plan]
+        elif a.mode == "clouds":
+            if not a.work:
+                ap.error("--mode clouds needs --work DIR of an earlier --mode stores run")
+            margin = {kv.split("=")[0]: float(kv.split("=")[1]) for kv in a.margin_offset_mm.split(",")} if a.margin_offset_mm else None
+            futs = [pool.submit(_run_case_clouds, c, a.work, a.leaf_area, margin) for c in plan]
         else:
-            futs = [pool.submit(_run_case_mesh, c, a.points, noise) for c in plan]
+            futs = [pool.submit(_run_case_mesh, c, a.points, noise, a.leaf_area) for c in plan]
         results = []
         for f in futs:
             results.append(f.result())
@@ -315,11 +384,13 @@ def main(argv: list[str] | None = None) -> int:
                       f" seed {results[-1]['case']['seed']}: {len(results[-1]['rows'])} plants", file=sys.stderr)
     summary = summarise(results)
     meta = {"mode": a.mode, "views": a.views if a.mode == "stores" else None, "resolution": a.resolution, "plants": sum(len(r["rows"]) for r in results), "elapsed_s": time.perf_counter() - t0,
-            "work": work if a.mode == "stores" else None, "noise_mm": noise if a.mode == "mesh" else None, "noise_scale": 1.0}
+            "work": work if a.mode in ("stores", "clouds") else None, "leaf_area": a.leaf_area, "noise_mm": noise if a.mode == "mesh" else None, "noise_scale": 1.0}
     if a.json:
         print(json.dumps({"meta": meta, "summary": summary, "goals": GOALS}, indent=1, default=float))
     else:
         print_report(summary, meta)
+        if a.per_plant:
+            print_per_plant(results)
     return 0
 
 

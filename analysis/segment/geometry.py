@@ -146,3 +146,87 @@ def geodesic_assign(points: np.ndarray, sources: list[np.ndarray], radius_m: flo
     lab[ok] = owner[origin[ok]]
     lab[src] = owner[src]
     return lab
+
+
+def radius_graph(points: np.ndarray, radius_m: float) -> "coo_matrix":
+    """Symmetric sparse graph of point pairs closer than ``radius_m`` weighted by their distance."""
+    n = len(points)
+    pr = cKDTree(points).query_pairs(radius_m, output_type="ndarray")
+    if len(pr) == 0:
+        return coo_matrix((n, n))
+    w = np.linalg.norm(points[pr[:, 0]] - points[pr[:, 1]], axis=1) + 1e-9
+    return coo_matrix((np.r_[w, w], (np.r_[pr[:, 0], pr[:, 1]], np.r_[pr[:, 1], pr[:, 0]])), shape=(n, n))
+
+
+def geodesic_distance(graph: "coo_matrix", sources: np.ndarray) -> np.ndarray:
+    """Shortest-path length over ``graph`` from the nearest of ``sources`` (inf when not connected)."""
+    from scipy.sparse.csgraph import dijkstra
+
+    if len(sources) == 0:
+        return np.full(graph.shape[0], np.inf)
+    return dijkstra(graph.tocsr(), directed=False, indices=np.asarray(sources), min_only=True)
+
+
+def persistent_maxima(graph: "coo_matrix", height: np.ndarray, min_persistence: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Basins of the significant maxima of ``height`` over a graph (0-dim persistence, the ToMATo
+    rule of Chazal et al. 2013): vertices are added in decreasing height; a vertex with no higher
+    neighbour starts a component (a maximum); where components meet, the one with the lower maximum
+    is absorbed when its persistence (its maximum minus the meeting height) is below
+    ``min_persistence``, otherwise both are kept.
+
+    With ``height`` the geodesic distance from the stem (or crown) over the plant surface, every
+    leaf is one significant maximum — its tip — and its basin is the leaf: leaves touching each other
+    along the way still have a tip each. Returns ``(label per vertex (-1 where height is not
+    finite), vertex index of each label's maximum, persistence of each label (inf for the highest of
+    its connected component))``.
+    """
+    csr = graph.tocsr()
+    n = len(height)
+    hgt = np.where(np.isfinite(height), height, -np.inf)
+    order = np.argsort(-hgt, kind="stable")
+    order = order[np.isfinite(hgt[order])].tolist()
+    hl = hgt.tolist()
+    indptr, indices = csr.indptr.tolist(), csr.indices.tolist()
+    parent = [-1] * n  # plain lists: this loop runs once per vertex, numpy scalars would be slow
+    peak: dict[int, int] = {}  # root -> vertex of its maximum
+    pers: dict[int, float] = {}  # root of a kept component -> its persistence
+
+    def find(a: int) -> int:
+        root = a
+        while parent[root] != root:
+            root = parent[root]
+        while parent[a] != root:
+            parent[a], a = root, parent[a]
+        return root
+
+    for v in order:
+        roots = set()
+        for u in indices[indptr[v]:indptr[v + 1]]:
+            if parent[u] >= 0:
+                roots.add(find(u))
+        if not roots:
+            parent[v] = v
+            peak[v] = v
+            continue
+        if len(roots) == 1:
+            parent[v] = roots.pop()
+            continue
+        best = max(roots, key=lambda r: hl[peak[r]])
+        parent[v] = best
+        hv = hl[v]
+        for r in roots:
+            if r == best:
+                continue
+            p = hl[peak[r]] - hv
+            if p < min_persistence:
+                parent[r] = best  # absorbed: its maximum was a bump of the higher one
+            else:
+                pers.setdefault(r, p)  # a separate maximum (a leaf tip): kept apart for good
+    roots = np.array([find(v) if parent[v] >= 0 else -1 for v in range(n)], dtype=np.int64)
+    uniq = [int(r) for r in np.unique(roots) if r >= 0]
+    remap = np.full(n, -1, dtype=np.int64)
+    remap[uniq] = np.arange(len(uniq))
+    lab = np.where(roots >= 0, remap[np.maximum(roots, 0)], -1)
+    peaks = np.array([peak[r] for r in uniq], dtype=np.int64)
+    persistence = np.array([pers.get(r, np.inf) for r in uniq])
+    return lab, peaks, persistence

@@ -12,12 +12,20 @@ always) separate Euclidean clusters. So the default ``method="stem_cylinder"``:
    — sugar beet has a ``crown`` instead: the dome of the beet top at the rosette centre;
 3. points on the stem surface (within ``surface_tolerance_m``) or inside it are stem;
 4. the rest, beyond a small margin around the stem shell, is clustered (Euclidean, seed 001 / seed
-   002); a cluster that still holds several leaves shows several separate attachments near the stem
-   and is split from them by geodesic distance over the surface (``split="region_growing"``: seeds
-   001/002's region growing on normals and curvature with Euclidean recovery instead); the margin's
-   points go back to the leaves they touch;
-5. clusters too small to be a leaf go to the nearest leaf when touching one (seed 002 recovery);
-6. leaves are numbered bottom-up by insertion height (the z of the leaf point nearest the axis).
+   002); a cluster that still holds several leaves is split by its leaf tips (``split="persistence"``):
+   the geodesic distance over the surface from where the cluster leaves the stem zone grows along
+   every leaf to its tip, so each leaf is one maximum that persists (0-dim persistence, ToMATo rule)
+   by at least ``tip_persistence_m`` and starts within ``base_reach_m`` of the stem; its basin is
+   the leaf. This splits leaves merged in the noisy shell of a fused stem (a leaf and the one two
+   nodes up on the same side), which have one attachment only. ``split="geodesic"`` (separate
+   attachments near the stem, geodesic assignment) and ``split="region_growing"`` (seeds 001/002's
+   region growing on normals and curvature with Euclidean recovery) are kept for comparison; the
+   margin's points go back to the leaves they touch;
+5. clusters too small to be a leaf (or, maize, reaching less than ``min_leaf_reach_m`` out beyond the
+   stem zone: a leaf base cut off by a gap of a sparse ToF cloud, a piece of the whorl) go to the
+   nearest leaf when touching one (seed 002 recovery);
+6. leaves are numbered bottom-up by insertion height: the leaf's base strip followed back to the
+   stem surface (maize), the z of the leaf point nearest the axis (sugar beet).
 
 ``method="region_growing"`` runs seed 002's pipeline unchanged (region growing + recovery on the
 whole plant, the stem being the region nearest the axis) for comparison on the benchmark.
@@ -33,7 +41,15 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from phenorig.analysis.errors import SegmentationError
-from phenorig.analysis.segment.geometry import geodesic_assign, normals_and_curvature, radius_components, voxel_down
+from phenorig.analysis.segment.geometry import (
+    geodesic_assign,
+    geodesic_distance,
+    normals_and_curvature,
+    persistent_maxima,
+    radius_components,
+    radius_graph,
+    voxel_down,
+)
 from phenorig.analysis.segment.region_growing import RegionGrowingParams, recover, region_growing
 
 LABEL_SCENE = 0
@@ -60,6 +76,7 @@ class OrganParams:
     cluster_radius_m: float = 0.0035  # Euclidean clustering of the leaf points
     min_leaf_points: int = 40  # on the voxel grid
     min_leaf_extent_m: float = 0.015
+    min_leaf_reach_m: float = 0.015  # maize: a leaf reaches at least this far out beyond the stem zone (leaf 1 ~4 cm)
     crown_radius_m: float = 0.03  # sugar beet: the crown (beet top) is a dome of ~3 cm radius
     crown_height_m: float = 0.022
     crown_clear_m: float = 0.05  # ... and petioles are only apart beyond this radius; they are recovered inward
@@ -69,7 +86,11 @@ class OrganParams:
     soil_residue_height_m: float = 0.02  # maize: flat (|n_z| > 0.9) points below this, off the stem, are soil
     stem_margin_m: float = 0.003  # maize: leaves are clustered beyond the stem shell + this margin
     attach_max_m: float = 0.03  # a leaf reaches within this of the stem surface (else: a neighbour's leaf, noise)
-    split: str = "geodesic"  # how a cluster with several stem attachments is split; or "region_growing"
+    split: str = "persistence"  # how a cluster holding several leaves is split; or "geodesic", "region_growing"
+    tip_persistence_m: float = 0.012  # a leaf tip stands this far (geodesically) above where it meets another leaf
+    source_band_m: float = 0.003  # geodesic sources: cluster points this close to the stem zone
+    persistence_voxel_m: float = 0.003  # grid of the tip persistence graph
+    base_reach_m: float = 0.02  # a leaf's basin reaches within this (geodesically) of the stem zone
     attach_reach_m: float = 0.006  # a cluster's points this far beyond the stem shell are its attachments
     min_attachment_points: int = 5
     split_min_fraction: float = 0.2  # a region-growing split keeps regions at least this share of the cluster
@@ -259,7 +280,7 @@ def segment_organs(points: np.ndarray, params: OrganParams = OrganParams()) -> O
     else:
         msg = f"unknown organ segmentation method {params.method!r}; use 'stem_cylinder' or 'region_growing'"
         raise SegmentationError(msg)
-    vlab, insertions = _order_leaves(v, vlab, stem)
+    vlab, insertions = _order_leaves(v, vlab, stem, params.species)
     labels = vlab[vx.inverse]
     return OrganSegmentation(
         labels=labels,
@@ -273,6 +294,10 @@ def segment_organs(points: np.ndarray, params: OrganParams = OrganParams()) -> O
             "surface_tolerance_m": params.surface_tolerance_m,
             "cluster_radius_m": params.cluster_radius_m,
             "min_leaf_points": params.min_leaf_points,
+            "split": params.split,
+            "tip_persistence_m": params.tip_persistence_m,
+            "base_reach_m": params.base_reach_m,
+            "min_leaf_reach_m": params.min_leaf_reach_m,
             "region_growing_angle_deg": params.region_growing.angle_deg,
             "region_growing_curvature": params.region_growing.curvature,
         },
@@ -307,7 +332,9 @@ def _labels_stem_cylinder(v: np.ndarray, above: np.ndarray, stem: Stem, params: 
     small: list[np.ndarray] = []
     for c in np.unique(comp[comp >= 0]):
         idx = np.flatnonzero(comp == c)
-        if not _leaf_sized(v[idx], params):
+        if not _leaf_sized(v[idx], params) or (
+            params.species == "maize" and float(np.max(dist[idx] - r[idx])) - stem.surface_tolerance_m - params.stem_margin_m < params.min_leaf_reach_m
+        ):  # a fragment (a leaf base cut off by a gap in a sparse cloud, a piece of the whorl): recovered below
             small.append(idx)
             continue
         if float(np.min(dist[idx] - r[idx])) > params.attach_max_m + (params.crown_clear_m if params.species == "sugar_beet" else 0.0):
@@ -376,6 +403,8 @@ def _split_cluster(v: np.ndarray, idx: np.ndarray, stem: Stem, params: OrganPara
     """
     if len(idx) < 2 * params.min_leaf_points:
         return [idx]
+    if params.split == "persistence":
+        return _split_persistence(v, idx, stem, params)
     dist, r = _stem_frame(v[idx], stem)
     if params.species == "sugar_beet":
         near_stem = dist < params.crown_clear_m + 0.02
@@ -413,6 +442,57 @@ def _split_cluster(v: np.ndarray, idx: np.ndarray, stem: Stem, params: OrganPara
     return parts
 
 
+def _zone_distance(p: np.ndarray, stem: Stem, params: OrganParams) -> np.ndarray:
+    """Distance of points outside the stem zone (the stem shell + margin, or the beet crown region)
+    to that zone, in the axial plane: where a leaf cluster starts."""
+    dist, r = _stem_frame(p, stem)
+    if params.species == "sugar_beet":
+        out_r, out_z = dist - params.crown_clear_m, p[:, 2] - (stem.top_z + params.crown_clear_m)
+    else:
+        out_r = dist - (r + stem.surface_tolerance_m + params.stem_margin_m)
+        out_z = p[:, 2] - (stem.top_z + params.stem_margin_m)
+    return np.hypot(np.maximum(out_r, 0.0), np.maximum(out_z, 0.0))
+
+
+def _split_persistence(v: np.ndarray, idx: np.ndarray, stem: Stem, params: OrganParams) -> list[np.ndarray]:
+    """Split a cluster by the tips of its leaves: the geodesic distance from where the cluster leaves
+    the stem zone grows along every leaf to that leaf's tip, so each leaf is one persistent maximum
+    (:func:`persistent_maxima`) and its basin. Leaves touching each other, or merged in the noisy
+    shell around the stem (a leaf and the one two nodes up on the same side), still have separate
+    tips; bumps of a wavy margin have little persistence and are absorbed. Basins too small to be a
+    leaf go to the neighbouring basin."""
+    p = v[idx]
+    # tips are cm-scale features: the persistence runs on a coarser grid (speed), labels come back by voxel
+    coarse = voxel_down(p, params.persistence_voxel_m)
+    q = coarse.points
+    s = _zone_distance(q, stem, params)
+    src = np.flatnonzero(s <= s.min() + params.source_band_m)
+    g = radius_graph(q, max(params.cluster_radius_m, 1.8 * params.persistence_voxel_m))
+    geo = geodesic_distance(g, src)
+    lab_q, _, _ = persistent_maxima(g, geo, params.tip_persistence_m)
+    # a leaf starts at the stem (crown): a basin that begins far out along the surface is a lobe of
+    # a leaf with holes in it (sparse ToF clouds), not a leaf of its own
+    starts = {int(k): bool(np.any(geo[lab_q == k] <= params.base_reach_m)) for k in np.unique(lab_q[lab_q >= 0])}
+    lab = lab_q[coarse.inverse]
+    ids = [k for k in np.unique(lab) if k >= 0]
+    if len(ids) < 2:
+        return [idx]
+    keep = lab.copy()
+    for k in ids:
+        m = lab == k
+        if not starts.get(int(k), False) or not _leaf_sized(p[m], params):
+            keep[m] = -1
+    big = [k for k in ids if (keep == k).any()]
+    if len(big) < 2:
+        return [idx]
+    keep = recover(p, keep, 1.5 * params.cluster_radius_m, max_rounds=500)
+    parts = [idx[keep == k] for k in big]
+    rest = idx[keep < 0]
+    if len(rest):
+        parts[int(np.argmax([len(q) for q in parts]))] = np.concatenate([parts[int(np.argmax([len(q) for q in parts]))], rest])
+    return parts
+
+
 def _labels_region_growing(v: np.ndarray, above: np.ndarray, stem: Stem, params: OrganParams) -> np.ndarray:
     """seed 002 as published: region growing + Euclidean recovery on the whole plant; the region
     holding most points on the stem ring is the stem; regions too small to be leaves are recovered."""
@@ -434,14 +514,37 @@ def _labels_region_growing(v: np.ndarray, above: np.ndarray, stem: Stem, params:
     return lab
 
 
-def _order_leaves(v: np.ndarray, lab: np.ndarray, stem: Stem) -> tuple[np.ndarray, list[float]]:
-    """Renumber leaves bottom-up by insertion height: the z of the leaf voxel nearest the stem axis."""
+def _insertion_z(p: np.ndarray, dist: np.ndarray, r: np.ndarray, species: str, reach_m: float = 0.012) -> float:
+    """Height where a leaf meets the stem. The points nearest the axis lie at the edge of the stem
+    zone, not on the stem: a maize blade leaves its node rising outward, so the voxel nearest the
+    axis sits a few mm to cm above the node. The leaf's base strip (points within ``reach_m`` of that
+    edge) is fitted as a line z(d) in the axial plane and followed back to the stem surface; a strip
+    that does not rise outward keeps the height of its nearest point."""
+    j = int(np.argmin(dist))
+    z_near = float(p[j, 2])
+    if species != "maize":
+        return z_near
+    m = dist < dist[j] + reach_m
+    if m.sum() < 10:
+        return z_near
+    d, z = dist[m], p[m, 2]
+    a = np.c_[d - dist[j], np.ones(m.sum())]
+    (slope, _), *_ = np.linalg.lstsq(a, z, rcond=None)
+    if not np.isfinite(slope) or slope <= 0:
+        return z_near
+    back = float(dist[j] - r[j])  # horizontal way back to the stem surface
+    z_node = z_near - slope * back
+    return float(np.clip(z_node, max(0.0, z_near - 3 * back), z_near))
+
+
+def _order_leaves(v: np.ndarray, lab: np.ndarray, stem: Stem, species: str = "maize") -> tuple[np.ndarray, list[float]]:
+    """Renumber leaves bottom-up by insertion height (:func:`_insertion_z`)."""
     ids = [k for k in np.unique(lab) if k >= 2]
     ins = []
-    dist, _ = _stem_frame(v, stem)
+    dist, r = _stem_frame(v, stem)
     for k in ids:
         sel = np.flatnonzero(lab == k)
-        ins.append(float(v[sel[np.argmin(dist[sel])], 2]))
+        ins.append(_insertion_z(v[sel], dist[sel], r[sel], species))
     order = np.argsort(ins, kind="stable")
     out = lab.copy()
     for rank, j in enumerate(order):

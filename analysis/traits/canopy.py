@@ -22,6 +22,8 @@ class CanopyParams:
     # median point spacings so that the grid counts leaf surface, not sample points
     close_spacings: float = 2.0
     edge_spacings: float = 0.5  # dilate the closed mask by this many spacings (boundary samples lie inside the true edge)
+    slab_m: float = 0.005  # projected_area_outlines: stem / crown footprint as one disc per height slab
+    slab_min_points: int = 20
 
 
 def _hull2d(xy: np.ndarray) -> np.ndarray:
@@ -148,11 +150,12 @@ def projected_area_outlines(
 ) -> tuple[float, dict]:
     """Projected area from the leaves' reconstructed outlines (noise-free blade edges, see
     :func:`phenorig.analysis.traits.leaf.width_profile`): the union of the quads between successive
-    cross-section chords, filled on a ``grid_m`` raster (cv2.fillPoly), plus the occupancy of the
-    remaining organ points (stem, crown) as in :func:`projected_area`. Sensor noise widens a point
+    cross-section chords, filled on a ``grid_m`` raster (a cell counts when its centre is inside:
+    unbiased, where cv2.fillPoly also fills every cell the boundary touches, half a cell all round,
+    +2.5 % on a 2 cm blade at 0.5 mm), plus the footprint (:func:`slab_discs`) of the
+    remaining organ points (stem, crown). Sensor noise widens a point
     cloud's silhouette by a few millimetres all round, which on 1-3 cm wide maize blades is 10-20 %
     of their area; the outline has no such bias."""
-    import cv2
 
     pts = outline_points(outlines)
     allxy = np.vstack([pts[:, :2], other_points[:, :2]]) if len(other_points) else pts[:, :2]
@@ -167,17 +170,62 @@ def projected_area_outlines(
         e = o[ok]
         for a, b in zip(e[:-1], e[1:], strict=True):
             quad = np.array([a[0, :2], a[1, :2], b[1, :2], b[0, :2]])
-            cv2.fillPoly(mask, [np.round((quad - lo) / grid_m).astype(np.int32)], 1)
+            _fill(mask, quad, lo, grid_m)
     if len(other_points):
-        ij = np.floor((other_points[:, :2] - lo) / grid_m).astype(np.int64)
-        om = np.zeros_like(mask, dtype=bool)
-        om[ij[:, 1], ij[:, 0]] = True
-        spacing = median_spacing(np.column_stack([other_points[:, :2], np.zeros(len(other_points))]))
-        rc = max(int(round(params.close_spacings * spacing / grid_m / 2)), 1)
-        yy, xx = np.mgrid[-rc : rc + 1, -rc : rc + 1]
-        om = ndimage.binary_closing(om, structure=xx * xx + yy * yy <= rc * rc)
-        mask |= om.astype(np.uint8)
-    return float(mask.sum()) * grid_m * grid_m, {"method": "leaf_outline_raster", "grid_m": grid_m, "source": "seed 003 §3.4.3 (projection), outlines from the leaf cross-sections"}
+        for cx, cy, r in slab_discs(other_points, params.slab_m, params.slab_min_points):
+            _fill(mask, np.array([cx, cy]), lo, grid_m, radius=r)
+    return float(mask.sum()) * grid_m * grid_m, {
+        "method": "leaf_outline_raster",
+        "grid_m": grid_m,
+        "source": "seed 003 §3.4.3 (projection), outlines from the leaf cross-sections",
+        "other_organs": {"method": "slab_discs_median_radius", "slab_m": params.slab_m, "min_points": params.slab_min_points},
+    }
+
+
+def _fill(mask: np.ndarray, shape_xy: np.ndarray, lo: np.ndarray, g: float, radius: float | None = None) -> None:
+    """Set the cells of ``mask`` (rows y, columns x; cell (i, j) centred at lo + (i + 0.5, j + 0.5) g)
+    whose centre lies inside the polygon ``shape_xy`` (K, 2) or, with ``radius``, the disc around it."""
+    from matplotlib.path import Path as MplPath
+
+    pts = np.atleast_2d(shape_xy)
+    r = radius or 0.0
+    i0 = np.maximum(np.floor((pts.min(axis=0) - r - lo) / g - 0.5).astype(int), 0)
+    i1 = np.minimum(np.ceil((pts.max(axis=0) + r - lo) / g - 0.5).astype(int), np.array(mask.shape[::-1]) - 1)
+    if (i1 < i0).any():
+        return
+    xs = lo[0] + (np.arange(i0[0], i1[0] + 1) + 0.5) * g
+    ys = lo[1] + (np.arange(i0[1], i1[1] + 1) + 0.5) * g
+    gx, gy = np.meshgrid(xs, ys)
+    if radius is not None:
+        inside = (gx - pts[0, 0]) ** 2 + (gy - pts[0, 1]) ** 2 <= radius * radius
+    else:
+        inside = MplPath(pts).contains_points(np.c_[gx.ravel(), gy.ravel()]).reshape(gx.shape)
+    mask[i0[1] : i1[1] + 1, i0[0] : i1[0] + 1] |= inside.astype(mask.dtype)
+
+
+def slab_discs(points: np.ndarray, slab_m: float, min_points: int) -> list[tuple[float, float, float]]:
+    """Top-view footprint of the non-leaf organs (maize stem, beet crown) as one disc per ``slab_m``
+    height slab: centre = median x, y of the slab's points, radius = median distance to it.
+
+    A slab of a stem or a crown dome is a ring of surface points; its median radius is the ring's
+    radius whatever the (symmetric) noise, where an occupancy mask of the same points grows by the
+    noise all round — on a young maize plant's 4 mm stem, a fused cloud's 2 mm of noise tripled the
+    stem's footprint and added 10-15 % to the projected area. Slabs with fewer than
+    ``min_points`` points fall back to their occupancy (a disc per point cluster is no better)."""
+    out: list[tuple[float, float, float]] = []
+    if len(points) == 0:
+        return out
+    z = points[:, 2]
+    k = np.floor((z - z.min()) / slab_m).astype(int)
+    for b in np.unique(k):
+        sel = points[k == b]
+        if len(sel) < min_points:
+            out.extend((float(x), float(y), slab_m / 4) for x, y in sel[:, :2])
+            continue
+        c = np.median(sel[:, :2], axis=0)
+        r = float(np.median(np.linalg.norm(sel[:, :2] - c, axis=1)))
+        out.append((float(c[0]), float(c[1]), r))
+    return out
 
 
 def canopy_from_outlines(outlines: list[np.ndarray], other_points: np.ndarray) -> np.ndarray:

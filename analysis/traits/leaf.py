@@ -10,8 +10,8 @@ geodesically farthest point. seed 002's polynomial midrib is kept as ``midrib="p
 
 Width and area. Every leaf point gets developed coordinates: ``s`` (arc length along the midrib)
 and its offset in the leaf's cross-section. Each ``s``-slice's width comes from the spread of the
-lateral coordinate (:func:`_spread_width`: the 4th cumulant of points uniform across a blade,
--W^4/120, which Gaussian noise leaves alone; or the variance W^2/12 less the noise variance), so
+lateral coordinate (:func:`_spread_width`: the variance W^2/12 less the noise variance; or the 4th
+cumulant of points uniform across a blade, -W^4/120, which Gaussian noise leaves alone), so
 sensor noise is taken out instead of widening every edge. The chord across gives ``max_width_m`` (margin to margin, as the
 truth measures it); the width along the parabola (cupped or V-folded blades) integrated over ``s``
 gives the one-sided area. seed 004's Poisson reconstruction with density
@@ -31,6 +31,8 @@ from scipy.spatial import cKDTree
 
 from phenorig.analysis.errors import TraitError
 from phenorig.analysis.segment.geometry import voxel_down
+from phenorig.analysis.traits import surface
+from phenorig.analysis.traits.surface import MLSParams
 
 
 @dataclass(frozen=True)
@@ -42,17 +44,29 @@ class LeafParams:
     quantile: float = 0.05  # lateral extent = (q95 - q05) / 0.9
     min_points: int = 30
     width_window: int = 7  # running median over this many slices (35 mm) before the max width
-    width_estimator: str = "cumulant"  # or "variance"; see _spread_width (fused clouds have in-plane noise)
+    width_estimator: str = "variance"  # or "cumulant" or "edge"; see _spread_width (fused clouds have in-plane noise)
     max_profile_points: int = 12000  # widths are variances: a random subset of a dense leaf measures the same
     midrib: str = "geodesic"  # or "polynomial" (seed 002)
     polynomial_degree: int = 3
-    area: str = "strip"  # or "poisson" (seed 004)
+    # "auto": strip for strap leaves (maize), mls for petiolate blades (sugar beet, petiole=True);
+    # or "strip", "poisson" (seed 004), "mls" (seed 002 MLS + marching cubes, surface.py) — see area_method
+    area: str = "auto"
     poisson_depth: int = 9  # seed 004 used 11 on whole rows; a single leaf needs less
     poisson_density_quantile: float = 0.1  # trim vertices below this density quantile (seed 004 §2.4)
     poisson_trim_m: float = 0.0015  # ... and vertices farther than this from every leaf point (the watertight closure)
     inclination_fraction: float = 0.25  # inclination of the midrib chord from base to this fraction of its length
     petiole: bool = False  # sugar beet: measure the blade only (seed 002 §2.2.4 "leaf blade without petiole")
     petiole_factor: float = 1.8  # the blade starts where the width exceeds this x the petiole's width
+    # a round blade's width changes within 35 mm: its running median is shorter (D435i stores, sugar
+    # beet: max width MAPE 5.8 % with 7 slices, 3.1 % with 5; maize straps keep 7: 4.9 % vs 5.8 %)
+    petiole_width_window: int = 5
+    mls: MLSParams = field(default_factory=MLSParams)  # area="mls"
+    # Known outward bias of each blade margin in the cloud, taken off widths, outlines and areas.
+    # 0 for a generic cloud. A stereo camera's matching window drags foreground depth over the
+    # background ("edge fattening"): on fused D435i turntable clouds (640x480, 0.8 m) maize widths
+    # read +4 % (~1.3 mm) and the hull +12 %; the camera's pipeline knows its pixel footprint
+    # (fattening px x z / fx) and can set this. Measured, not guessed, by bench/accuracy.py --mode clouds.
+    margin_offset_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -226,9 +240,42 @@ def width_profile(points: np.ndarray, mid: Midrib, params: LeafParams) -> Profil
         nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
         tilts[k] = float(np.degrees(np.arccos(np.clip(np.abs(nrm[:, 2]), 0.0, 1.0))).mean())
         centre = points[sel].mean(axis=0) + (lm - lat.mean()) * vt[0]
-        edges[k, 0] = centre - 0.5 * chords[k] * vt[0]
-        edges[k, 1] = centre + 0.5 * chords[k] * vt[0]
+        for e, side in ((0, -0.5), (1, 0.5)):
+            # the margin sits on the cross-section parabola: a cupped blade's margins stand above the
+            # chord line, and the plant's hull and silhouette reach them (truth: mesh vertices)
+            x_e = lm + side * chords[k]
+            lift = float(np.polyval(c2, x_e) - nor.mean()) if c2.any() else 0.0
+            edges[k, e] = centre + side * chords[k] * vt[0] + lift * vt[1]
+    # the outline (hull, silhouette) takes each chord no wider than the running median of its
+    # neighbours: a single over-wide slice (stem points at the leaf base, a stray cluster) would
+    # otherwise stick out of the plant's hull
+    med = _running_median(chords, 5)
+    ok = np.isfinite(edges).all(axis=(1, 2)) & (chords > 0)
+    scale = np.ones(n_sl)
+    scale[ok] = np.minimum(med[ok] / chords[ok], 1.0)
+    mid = 0.5 * (edges[:, 0] + edges[:, 1])
+    half = 0.5 * (edges[:, 1] - edges[:, 0]) * scale[:, None]
+    edges = np.stack([mid - half, mid + half], axis=1)
     return Profile(0.5 * (bounds[:-1] + bounds[1:]), widths, chords, tilts, edges)
+
+
+def _inset_margins(prof: Profile, offset_m: float) -> Profile:
+    """Move both margins of every cross-section ``offset_m`` inwards (see ``LeafParams.margin_offset_m``)."""
+    d2 = 2.0 * offset_m
+    chords = np.maximum(prof.chords - d2, 0.0)
+    widths = np.maximum(prof.widths - d2, 0.0)
+    scale = np.where(prof.chords > 0, chords / np.maximum(prof.chords, 1e-12), 1.0)
+    mid = 0.5 * (prof.edges[:, 0] + prof.edges[:, 1])
+    half = 0.5 * (prof.edges[:, 1] - prof.edges[:, 0]) * scale[:, None]
+    return Profile(prof.centres, widths, chords, prof.tilts, np.stack([mid - half, mid + half], axis=1))
+
+
+def _running_median(w: np.ndarray, window: int) -> np.ndarray:
+    """Running median over ``window`` values, the window shrinking at the ends (never padded)."""
+    h = window // 2
+    if len(w) < 3 or h == 0:
+        return w.copy()
+    return np.array([np.median(w[max(i - h, 0) : i + h + 1]) for i in range(len(w))])
 
 
 def _spread_width(x: np.ndarray, noise_var: float, estimator: str) -> float:
@@ -239,6 +286,14 @@ def _spread_width(x: np.ndarray, noise_var: float, estimator: str) -> float:
     none, so W = (-120 k4)^(1/4) whatever the (unknown, in-plane) noise; noisier with few points, so
     it falls back to the variance estimate when k4 is not negative.
     """
+    if estimator == "edge" and len(x) >= 12:
+        # mass conservation at each margin: a symmetric blur moves as many points out past the edge
+        # b as it moves in, so b = c + N(x > c) / rho, with rho the density just inside (between the
+        # 60 % and 80 % quantiles) and c the 80 % quantile: b_hi = 2 q80 - q60 (likewise b_lo).
+        # Uses only the density near each margin (sampling across the blade need not be uniform)
+        # and a few stray edge points move it by 1 / rho each.
+        q20, q40, q60, q80 = np.quantile(x, [0.2, 0.4, 0.6, 0.8])
+        return float(max((2 * q80 - q60) - (2 * q20 - q40), 0.0))
     xc = x - x.mean()
     m2 = float(np.mean(xc**2))
     if estimator == "cumulant" and len(x) >= 30:
@@ -268,12 +323,18 @@ def blade_start(chords: np.ndarray, factor: float) -> int:
 
 def _smooth_max(w: np.ndarray, window: int = 3) -> float:
     """Maximum of the running median (``window`` slices) of a width profile: the maximum of the raw,
-    noisy per-slice estimates is biased upward."""
+    noisy per-slice estimates is biased upward. The window shrinks at the ends (never padded with
+    the end value: the first slice at the leaf base often holds stem points and is far too wide,
+    and a padded median would return it)."""
+    n = len(w)
+    if n == 0:
+        return 0.0
     h = window // 2
-    if len(w) >= window and h > 0:
-        pad = np.concatenate([np.full(h, w[0]), w, np.full(h, w[-1])])
-        w = np.median(np.stack([pad[i : i + len(w)] for i in range(window)]), axis=0)
-    return float(w.max()) if len(w) else 0.0
+    if n >= 3 and h > 0:
+        w = _running_median(w, window)
+        if n > 2 * h:  # ends: the truncated windows are one-sided; trust only full windows
+            w = w[h : n - h]
+    return float(w.max())
 
 
 def poisson_area(points: np.ndarray, params: LeafParams) -> float:
@@ -353,12 +414,15 @@ def leaf_traits(
     if len(points) > params.max_profile_points:
         prof_pts = points[np.random.default_rng(0).choice(len(points), params.max_profile_points, replace=False)]
     prof = width_profile(prof_pts, mid, params)
+    if params.margin_offset_m > 0:
+        prof = _inset_margins(prof, params.margin_offset_m)
     centres, widths, chords, tilts = prof.centres, prof.widths, prof.chords, prof.tilts
     width = _smooth_max(chords, params.width_window)
     ext = 0.0
     if stem_radius_m is not None:
         mid, ext = extend_to_stem(mid, np.asarray(stem_xy, dtype=np.float64), stem_radius_m)
     blade_from = 0.0
+    full_poly = mid.polyline
     full_edges = prof.edges  # the petiole too: it is part of the plant's silhouette and hull
     if params.petiole:
         j = blade_start(chords, params.petiole_factor)
@@ -366,7 +430,7 @@ def leaf_traits(
         keep = np.arange(len(centres)) >= j
         centres, widths, chords, tilts = centres[keep], widths[keep], chords[keep], tilts[keep]
         prof = Profile(centres, widths, chords, tilts, prof.edges[keep])
-        width = _smooth_max(chords, params.width_window)
+        width = _smooth_max(chords, params.petiole_width_window)
         mid = Midrib(mid.polyline, mid.length_m - blade_from, mid.method + "+blade_only")
         # the blade midrib starts at the petiole junction
         seg_l = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(mid.polyline, axis=0), axis=1))])
@@ -374,13 +438,24 @@ def leaf_traits(
         i0 = int(np.floor(start))
         p0 = mid.polyline[i0] + (start - i0) * (mid.polyline[min(i0 + 1, len(mid.polyline) - 1)] - mid.polyline[i0])
         mid = Midrib(np.vstack([p0, mid.polyline[i0 + 1 :]]), mid.length_m, mid.method)
-    if params.area == "strip":
+    method = area_method(params)
+    if method == "strip":
         first = widths[widths > 0][:2].mean() if (widths > 0).any() else 0.0
         area = float(np.sum(widths) * (centres[1] - centres[0] if len(centres) > 1 else params.slice_m)) + ext * first
-    elif params.area == "poisson":
+    elif method == "poisson":
         area = poisson_area(thin, params)
+    elif method == "mls":
+        blade_pts = points
+        if len(blade_pts) > params.mls.max_points:  # the same random subset mls_mesh would take
+            blade_pts = blade_pts[np.random.default_rng(params.mls.seed).choice(len(blade_pts), params.mls.max_points, replace=False)]
+        if blade_from > 0:  # sugar beet: the blade without its petiole, as the truth measures it
+            s_all, _, _ = develop(blade_pts, full_poly)
+            blade_pts = blade_pts[s_all - ext >= blade_from]
+        first = widths[widths > 0][:2].mean() if (widths > 0).any() else 0.0
+        area = surface.mls_area(blade_pts, params.mls) + ext * first
+        area = max(area - 2.0 * params.margin_offset_m * mid.length_m, 0.0)  # both margins of the blade
     else:
-        msg = f"unknown leaf area method {params.area!r}; use 'strip' or 'poisson'"
+        msg = f"unknown leaf area method {params.area!r}; use 'auto', 'strip', 'poisson' or 'mls'"
         raise TraitError(msg)
     base, tip = mid.polyline[0], mid.polyline[-1]
     ok_t = np.isfinite(tilts) & (widths > 0)
@@ -401,18 +476,39 @@ def leaf_traits(
         outline=np.vstack([full_edges, np.repeat(tip[None, None, :], 2, axis=1)]),
         provenance={
             "length_m": {"method": f"midrib_{mid.method}", "source": "seed 002 §2.2.4", "voxel_m": params.voxel_m, "k": params.k, "bin_m": params.bin_m},
-            "max_width_m": {"method": "max_slice_width_quantile", "slice_m": params.slice_m, "quantile": params.quantile},
-            "area_m2": (
-                {"method": "strip_integral", "slice_m": params.slice_m}
-                if params.area == "strip"
-                else {"method": "poisson_trimmed", "source": "seed 004 §2.4", "depth": params.poisson_depth, "density_quantile": params.poisson_density_quantile, "trim_m": params.poisson_trim_m}
-            ),
+            "max_width_m": {"method": "max_running_median_chord", "slice_m": params.slice_m, "width_estimator": params.width_estimator, "window_slices": params.petiole_width_window if params.petiole else params.width_window, "margin_offset_m": params.margin_offset_m},
+            "area_m2": _area_provenance(params, ext),
             "area_lxw_m2": {"method": "L_x_W", "source": "seed 001"},
             "area_075lxw_m2": {"method": "0.75_L_x_W", "source": "seed 004 eq. 1"},
             "inclination_deg": {"method": "area_weighted_slice_plane_tilt", "slice_m": params.slice_m},
             "azimuth_deg": {"method": "base_to_tip_bearing"},
         },
     )
+
+
+def area_method(params: LeafParams) -> str:
+    """The leaf area method ``params.area`` resolves to.
+
+    ``auto`` (the default) picks by leaf shape, from the accuracy benchmark (bench/accuracy.py, D435i
+    turntable, clouds through the stores): the strip integral of noise-corrected
+    widths along the midrib is best on maize's strap leaves (TLA MAPE 3.2 % vs 6.1 % for MLS, whose
+    mesh takes the sensor's edge-fattened margins at face value), MLS + marching cubes on sugar
+    beet's round blades (2.7 % vs 5.7 %: a midrib-and-width model of a disc-like blade misses its
+    lobes). Poisson (seed 004) over-counts a thin open leaf (+84 %: the watertight surface closes
+    around the blade) and is kept for comparison only."""
+    if params.area == "auto":
+        return "mls" if params.petiole else "strip"
+    return params.area
+
+
+def _area_provenance(params: LeafParams, ext: float) -> dict:
+    method = area_method(params)
+    auto = {"selected_by": "auto (strip for strap leaves, mls for petiolate blades)"} if params.area == "auto" else {}
+    if method == "strip":
+        return {"method": "strip_integral", "slice_m": params.slice_m, "width_estimator": params.width_estimator, **auto}
+    if method == "poisson":
+        return {"method": "poisson_trimmed", "source": "seed 004 §2.4", "depth": params.poisson_depth, "density_quantile": params.poisson_density_quantile, "trim_m": params.poisson_trim_m, **auto}
+    return {**surface.provenance(params.mls), "stem_extension_m": round(ext, 5), **auto}
 
 
 def inclination_azimuth(midrib: np.ndarray, fraction: float) -> tuple[float, float]:

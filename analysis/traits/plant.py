@@ -153,7 +153,7 @@ def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str
     try:
         seg = segment_organs(pts_ok, organ_params)
         labels[finite] = seg.labels
-        prov["segmentation"] = {"method": seg.method, "source": "seeds 001/002 region growing; stem ring tracking", **seg.params}
+        prov["segmentation"] = {"method": seg.method, "source": "stem ring tracking; leaves split by persistent geodesic tips (ToMATo, Chazal et al. 2013); seeds 001/002 Euclidean recovery", **seg.params}
     except AnalysisError as e:
         out.problems.append(f"segmentation: {e}")
     out.labels, out.segmentation = labels, seg

@@ -6,6 +6,16 @@ organ segmentation. The fit is a least-squares minimisation of eq. 17's point-to
 minus the radius, started from a RANSAC circle on a slab perpendicular to the axis, with a
 soft-L1 loss because seed 000 §4 blames its error on "interference of the point cloud data at the
 edge of the maize stem" (leaf sheaths and stray points).
+
+Noise model (``radius="noisy_circle"``, the default): a least-squares cylinder on noisy points is
+biased outward. A fused RGB-D stem is the true circle of radius R blurred by depth noise that,
+seen from all around the turntable, is close to isotropic in the cross-section (sigma ~2 mm per
+axis for a D435i at 0.8 m, about the size of a seedling's stem radius). The distance of such a
+point from the axis is Rice-distributed, E[r] ~ R + sigma^2 / 2R (Chernov 2010, "Circular and
+linear regression" ch. 6: the geometric circle fit's essential bias), so the LSQ radius of a 4 mm
+stem comes out ~60 % large. We therefore take the LSQ cylinder's axis and fit, by maximum
+likelihood, the cross-section's density: a circle convolved with a 2-D Gaussian (Rice, unknown
+R and sigma) mixed with uniform clutter on the disc (stray leaf-base and flying-pixel points).
 """
 
 from __future__ import annotations
@@ -13,7 +23,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares, minimize
+from scipy.special import i0e
 
 from phenorig.analysis.errors import TraitError
 from phenorig.analysis.segment.geometry import ransac_line
@@ -29,6 +40,9 @@ class StemParams:
     line_threshold_m: float = 0.01  # seed 001 RANSAC line inlier distance
     max_fit_points: int = 1500
     max_lean_deg: float = 30.0
+    radius: str = "noisy_circle"  # radius estimator (module doc); or "lsq" (seed 000's plain fit)
+    max_circle_points: int = 400
+    clutter_margin_m: float = 0.008  # noisy_circle: points up to this beyond the LSQ radius enter the fit
 
 
 @dataclass(frozen=True)
@@ -132,6 +146,38 @@ def fit_cylinder(points: np.ndarray, params: StemParams = StemParams(), axis_hin
     return Cylinder(sol_pt, axis, r, inl)
 
 
+def noisy_circle(xy: np.ndarray, centre: np.ndarray, radius: float, sigma0: float = 0.0015,
+                 r_max: float | None = None) -> tuple[np.ndarray, float, float, float]:
+    """Maximum-likelihood circle under isotropic Gaussian noise with uniform clutter (module doc).
+
+    Density of a 2-D point x: (1 - eps) Rice(|x - c|; R, sigma) / (2 pi |x - c|) + eps / (pi r_max^2),
+    i.e. exp(-(rho^2 + R^2) / 2 sigma^2) I0(rho R / sigma^2) / (2 pi sigma^2) for the noisy circle.
+    Returns ``(centre, R, sigma, eps)``; starts from the LSQ ``centre``/``radius``.
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    c0 = np.asarray(centre, dtype=np.float64)
+    rmax = float(r_max if r_max is not None else np.linalg.norm(xy - c0, axis=1).max() + 1e-4)
+    log_area = np.log(np.pi * rmax**2)
+
+    def nll(x: np.ndarray) -> float:
+        cx, cy, lr, ls, le = x
+        r, sg = np.exp(lr), np.exp(ls)
+        eps = 1.0 / (1.0 + np.exp(-le))
+        rho = np.hypot(xy[:, 0] - cx, xy[:, 1] - cy)
+        # log of the Rice density per unit area; i0e(a) = I0(a) exp(-a) keeps it finite
+        logp = -np.log(2 * np.pi * sg * sg) - (rho - r) ** 2 / (2 * sg * sg) + np.log(i0e(rho * r / (sg * sg)) + 1e-300)
+        return -float(np.logaddexp(np.log1p(-eps) + logp, np.log(eps) - log_area).sum())
+
+    best = None
+    for r_init in (radius, 0.6 * radius):  # the LSQ radius is biased outward: also start inside
+        x0 = np.array([c0[0], c0[1], np.log(max(r_init, 1e-4)), np.log(sigma0), -2.0])
+        res = minimize(nll, x0, method="Nelder-Mead", options={"maxiter": 3000, "xatol": 1e-7, "fatol": 1e-7})
+        if best is None or res.fun < best.fun:
+            best = res
+    cx, cy, lr, ls, le = best.x
+    return np.array([cx, cy]), float(np.exp(lr)), float(np.exp(ls)), float(1.0 / (1.0 + np.exp(-le)))
+
+
 def internode_points(
     stem_points: np.ndarray, insertions_z: list[float], params: StemParams = StemParams()
 ) -> tuple[np.ndarray, tuple[float, float]]:
@@ -172,6 +218,26 @@ def stem_diameter(
         seg = stem_points[z <= np.quantile(z, 0.5)] if len(stem_points) else seg
         lo, hi = (float(seg[:, 2].min()), float(seg[:, 2].max())) if len(seg) else (lo, hi)
     cyl = fit_cylinder(seg, params, axis_hint=np.array([0.0, 0.0, 1.0]))
+    diameter, extra = cyl.diameter_m, {}
+    if params.radius == "noisy_circle":
+        # the LSQ axis, then the noise-aware radius in the plane across it (module doc)
+        a = cyl.axis / np.linalg.norm(cyl.axis)
+        u = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
+        u /= np.linalg.norm(u)
+        w = np.cross(a, u)
+        rel = seg - cyl.point
+        uv = np.stack([rel @ u, rel @ w], axis=1)
+        near = np.linalg.norm(uv, axis=1) < cyl.radius_m + params.clutter_margin_m
+        if near.sum() >= params.min_points:
+            sub = uv[near]
+            if len(sub) > params.max_circle_points:  # four parameters: a few hundred points determine them
+                sub = sub[np.random.default_rng(0).choice(len(sub), params.max_circle_points, replace=False)]
+            _, r_ml, sigma, eps = noisy_circle(sub, np.zeros(2), cyl.radius_m, r_max=cyl.radius_m + params.clutter_margin_m)
+            if np.isfinite(r_ml) and 0 < r_ml < 0.05:
+                diameter = 2.0 * r_ml
+                extra = {"radius": "noisy_circle_ml", "noise_sigma_m": round(sigma, 6), "clutter_fraction": round(eps, 4),
+                         "lsq_diameter_m": round(cyl.diameter_m, 6),
+                         "radius_source": "Rice (circle + isotropic Gaussian) + uniform clutter MLE; Chernov 2010 ch. 6 bias of the LSQ fit"}
     prov = {
         "method": "cylinder_ransac_lsq",
         "source": "seed 000 §2.5.2 eq. 17",
@@ -180,8 +246,9 @@ def stem_diameter(
         "points": len(seg),
         "inliers": cyl.inliers,
         "ransac_tolerance_m": params.ransac_tolerance_m,
+        **extra,
     }
-    return cyl.diameter_m, prov
+    return diameter, prov
 
 
 def stem_height(stem_points: np.ndarray, params: StemParams = StemParams()) -> tuple[float, dict]:

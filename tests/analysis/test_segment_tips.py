@@ -1,0 +1,82 @@
+"""Leaf splitting by persistent geodesic maxima (analysis.segment.geometry.persistent_maxima and
+organs' ``split="persistence"``): touching leaves come out as separate leaves."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from phenorig.analysis.segment.geometry import geodesic_distance, persistent_maxima, radius_graph
+from phenorig.analysis.segment.organs import OrganParams, segment_organs
+
+RNG = np.random.default_rng(3)
+
+
+def strip(p0: np.ndarray, p1: np.ndarray, width: float, n: int, side: np.ndarray) -> np.ndarray:
+    """A flat ribbon from p0 to p1 (a leaf blade), ``width`` wide along ``side``."""
+    side = side / np.linalg.norm(side)
+    t = RNG.uniform(0, 1, n)[:, None]
+    s = RNG.uniform(-0.5, 0.5, n)[:, None] * width
+    return p0 + t * (p1 - p0) + s * side
+
+
+def test_two_branches_of_a_y_are_two_maxima_and_a_bump_is_not() -> None:
+    stemp = strip(np.array([0, 0, 0.0]), np.array([0, 0, 0.04]), 0.01, 1500, np.array([0, 1.0, 0]))
+    a = strip(np.array([0, 0, 0.04]), np.array([0.06, 0, 0.09]), 0.01, 2500, np.array([0, 1.0, 0]))
+    b = strip(np.array([0, 0, 0.04]), np.array([-0.05, 0, 0.1]), 0.01, 2500, np.array([0, 1.0, 0]))
+    bump = strip(np.array([0.03, 0.0, 0.065]), np.array([0.03, 0.008, 0.069]), 0.006, 80, np.array([0, 0, 1.0]))
+    pts = np.vstack([stemp, a, b, bump])
+    g = radius_graph(pts, 0.004)
+    geo = geodesic_distance(g, np.flatnonzero(pts[:, 2] < 0.002))
+    lab, peaks, pers = persistent_maxima(g, geo, 0.015)
+    assert len(peaks) == 2  # the two branch tips; the 8 mm bump is absorbed
+    tips = pts[peaks]
+    assert {int(np.sign(x)) for x in tips[:, 0]} == {-1, 1}
+    la, lb = lab[len(stemp):len(stemp) + len(a)], lab[len(stemp) + len(a):len(stemp) + len(a) + len(b)]
+    assert np.mean(la == np.bincount(la).argmax()) > 0.85 and np.mean(lb == np.bincount(lb).argmax()) > 0.85
+    assert np.bincount(la).argmax() != np.bincount(lb).argmax()
+    assert np.isinf(pers).sum() == 1 and np.nanmin(pers) > 0.04
+
+
+def stem_with_leaves(leaves: list[tuple[float, float, float, float]], noise: float, bridge: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """A 5 mm stem and straight 12 mm wide leaves (insertion z, azimuth rad, length, angle from the
+    vertical): points and labels. ``bridge``: a blob of points joins the bases at azimuth 0 (the
+    noisy shell of a fused stem, where a leaf and the one two nodes up touch)."""
+    n_stem = 6000
+    a = RNG.uniform(0, 2 * np.pi, n_stem)
+    z = RNG.uniform(0.0, 0.1, n_stem)
+    parts, labels = [np.c_[0.005 * np.cos(a), 0.005 * np.sin(a), z]], [np.ones(n_stem, int)]
+    for k, (z0, az, length, angle) in enumerate(leaves):
+        out = np.array([np.cos(az), np.sin(az), 0.0])
+        p0 = 0.005 * out + [0, 0, z0]
+        p1 = p0 + length * (np.sin(angle) * out + np.cos(angle) * np.array([0, 0, 1.0]))
+        parts.append(strip(p0, p1, 0.012, int(40000 * length), np.array([-out[1], out[0], 0.0])))  # blade flat across
+        labels.append(np.full(len(parts[-1]), k + 2))
+    if bridge:
+        n = 1500
+        parts.append(np.c_[RNG.uniform(0.009, 0.03, n), RNG.uniform(-0.005, 0.005, n), RNG.uniform(0.012, 0.035, n)])
+        labels.append(np.full(n, 2))
+    pts = np.vstack(parts)
+    return pts + RNG.normal(0, noise, pts.shape), np.concatenate(labels)
+
+
+# leaf 1 and leaf 3 of a distichous maize on the same side, joined near the stem; leaf 2 opposite
+SAME_SIDE = [(0.01, 0.0, 0.08, np.radians(55)), (0.018, np.pi, 0.1, np.radians(40)), (0.026, 0.0, 0.12, np.radians(25))]
+
+
+def test_two_leaves_on_the_same_side_touching_near_the_stem_are_two() -> None:
+    # in the noisy shell around the stem the two same-side leaves form one Euclidean cluster with a
+    # single attachment; their tips are apart
+    pts, truth = stem_with_leaves(SAME_SIDE, 0.0008, bridge=True)
+    seg = segment_organs(pts, OrganParams(split="persistence"))
+    assert seg.leaf_count == 3
+    for i in range(1, 4):
+        lab = truth[seg.leaf_mask(i)]
+        assert np.mean(lab == np.bincount(lab).argmax()) > 0.85
+    found = {int(np.bincount(truth[seg.leaf_mask(i)]).argmax()) for i in range(1, 4)}
+    assert found == {2, 3, 4}
+
+
+def test_persistence_split_beats_attachment_split_on_merged_bases() -> None:
+    pts, _ = stem_with_leaves(SAME_SIDE, 0.0008, bridge=True)
+    assert segment_organs(pts, OrganParams(split="persistence")).leaf_count == 3
+    assert segment_organs(pts, OrganParams(split="geodesic")).leaf_count == 2
