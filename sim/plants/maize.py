@@ -167,7 +167,9 @@ def _midrib(base: np.ndarray, azimuth: float, insertion: float, bend: float, len
         a_mid = insertion + bend * law(u_mid)
         step = np.stack([np.sin(a_mid) * np.cos(azimuth), np.sin(a_mid) * np.sin(azimuth), np.cos(a_mid)], -1) * ds
         pts = base + np.vstack([np.zeros(3), np.cumsum(step, 0)])
-        ok = pts[:, 2].min() >= min_z
+        # the base itself may sit below min_z (a first node a few mm up): only the blade must clear
+        # it, else no bending passes and the leaf is straightened up the stem
+        ok = pts[1:, 2].min() >= min(min_z, base[2])
         if ok and clearance is not None:
             far = np.hypot(pts[:, 0], pts[:, 1]) > clearance[0]
             ok = not np.any(far & (pts[:, 2] < clearance[1]))

@@ -77,3 +77,16 @@ def test_sugar_beet_rosette():
 def test_unreachable_height_is_an_error():
     with pytest.raises(SpecError, match="height_m = 2.0 of plant 'A'"):
         build_plant(PlantSpec(id="A", leaves=3, height_m=2.0), plant_rng(1, 0))
+
+
+def test_a_leaf_inserted_below_the_soil_clearance_keeps_its_bend():
+    """A first node 2 mm up (below the 4 mm clearance): the blade clears the soil and keeps its shape
+    instead of being straightened up the stem (the base alone cannot clear it)."""
+    import numpy as np
+
+    from phenorig.sim.plants.maize import _midrib
+
+    pts, tang = _midrib(np.array([0.0, 0.0, 0.002]), 0.0, 0.5, 0.6, 0.3, 30, 0.004)
+    assert pts[1:, 2].min() >= 0.002
+    tip_angle = np.degrees(np.arccos(np.clip(tang[-1, 2], -1, 1)))
+    assert tip_angle > 50.0  # insertion 29 deg + bend 34 deg, not reduced 30 times towards upright
