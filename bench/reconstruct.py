@@ -48,6 +48,7 @@ from phenorig.analysis.reconstruct.registration import icp_chain_reference, prep
 from phenorig.analysis.reconstruct.turntable import crop_cylinder, initial_poses, merge
 from phenorig.analysis.filters._util import select
 from phenorig.analysis.store_io import open_session
+from phenorig.sim.scoring import analysis_to_sim, score, truth_scene
 from phenorig.store import SessionReader
 
 
@@ -62,34 +63,6 @@ def simulate(out: Path, sensor: str, views: int, kind: str = "turntable") -> Pat
     spec = parse_spec({"rig": {"kind": kind, "sensor": sensor, "views": views},
                        "plants": [{"id": "P1", "species": "maize", "leaves": 6}]})
     return write_session_store(spec, out / session_dir(sensor, kind))[0]
-
-
-def truth_scene(plant_dir: Path) -> o3d.t.geometry.RaycastingScene:
-    from phenorig.sim.writers import read_ply_labels
-
-    v, tri, _, lab = read_ply_labels(plant_dir / "truth.ply")
-    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(tri[lab > 0]))
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
-    return scene
-
-
-def ours2sim(store: Path, frame_index: int, pose0: np.ndarray) -> np.ndarray:
-    """Our plant frame -> the simulator's plant frame, through the true pose of one used view."""
-    r = SessionReader(store)
-    cam = r.stream(f"cameras/{r.cameras()[0]}")
-    st, cal = cam.attrs["sim_truth"], cam.attrs["calibration"]
-    d2c = np.eye(4)
-    d2c[:3, :3] = np.reshape(cal["depth_to_color"]["rotation"], (3, 3))
-    d2c[:3, 3] = cal["depth_to_color"]["translation"]
-    color2tt = np.asarray(st["cam2turntable"][frame_index]) @ np.linalg.inv(d2c)
-    return np.linalg.inv(np.asarray(st["plant2turntable"])) @ color2tt @ np.linalg.inv(pose0)
-
-
-def score(cloud: o3d.geometry.PointCloud, T: np.ndarray, scene: o3d.t.geometry.RaycastingScene) -> dict[str, float]:
-    p = np.asarray(cloud.points) @ T[:3, :3].T + T[:3, 3]
-    d = scene.compute_distance(o3d.core.Tensor(p.astype(np.float32))).numpy()
-    return {"median_mm": float(np.median(d) * 1e3), "p90_mm": float(np.quantile(d, 0.9) * 1e3), "points": int(len(d))}
 
 
 def reference(store: Path, params: ReconstructParams) -> tuple[o3d.geometry.PointCloud, np.ndarray, int, float]:
@@ -134,7 +107,7 @@ def main() -> int:
         ours_s, ours_cpu = time.perf_counter() - t0, time.process_time() - c0
         rep = res.report
         fi = rep["views"][rep["views_used"][0]]["frame_index"]
-        ours = score(res.cloud, ours2sim(store, fi, res.view_poses[0]), scene)
+        ours = score(np.asarray(res.cloud.points), analysis_to_sim(store, fi, res.view_poses[0]), scene)
         # the same session with the axis from the plate's ChArUco board (the rig config's board spec;
         # the simulator records it with its truth)
         ch = SessionReader(store).stream(f"cameras/{sensor}").attrs["sim_truth"]["charuco"]
@@ -143,7 +116,7 @@ def main() -> int:
         try:
             res_c = reconstruct_session(store, dataclasses.replace(params, calibration_store=str(store), charuco=board))
             fi_c = res_c.report["views"][res_c.report["views_used"][0]]["frame_index"]
-            charuco = {**score(res_c.cloud, ours2sim(store, fi_c, res_c.view_poses[0]), scene),
+            charuco = {**score(np.asarray(res_c.cloud.points), analysis_to_sim(store, fi_c, res_c.view_poses[0]), scene),
                        "seconds": round(time.perf_counter() - t1, 2), "axis_residual_mm": res_c.report["axis"]["residual_m"] * 1e3}
         except CalibrationError as exc:
             charuco = {"error": str(exc)}
@@ -154,10 +127,10 @@ def main() -> int:
             cp = ContinuousParams(views=args.views, angle_source="turntable")
             res_t = reconstruct_session(store, dataclasses.replace(params, continuous=cp))
             fi_t = res_t.report["views"][res_t.report["views_used"][0]]["frame_index"]
-            stream_variant = {**score(res_t.cloud, ours2sim(store, fi_t, res_t.view_poses[0]), scene),
+            stream_variant = {**score(np.asarray(res_t.cloud.points), analysis_to_sim(store, fi_t, res_t.view_poses[0]), scene),
                               "seconds": round(time.perf_counter() - t2, 2), "cpu_seconds": round(time.process_time() - c2, 2)}
         ref_cloud, ref_pose0, ref_fi, ref_s = reference(store, params)
-        ref = score(ref_cloud, ours2sim(store, ref_fi, ref_pose0), scene)
+        ref = score(np.asarray(ref_cloud.points), analysis_to_sim(store, ref_fi, ref_pose0), scene)
         fit = [v.get("fitness") for v in rep["views"]]
         rmse = [v.get("inlier_rmse_m") for v in rep["views"]]
         out[sensor] = {

@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import open3d as o3d
 import pytest
 
 from phenorig.analysis.errors import TooFewViewsError, TurntableStreamError
@@ -55,26 +54,13 @@ def sim_store(tmp_path_factory):
 
 
 def _truth_score(store, result, frame_index_of_pose0):
-    """Median / p90 distance (mm) from the plant points to the simulator's plant mesh (stem + leaf
-    faces), mapped into the truth frame through the first used view's true camera pose (sim_truth,
-    scoring only)."""
-    from phenorig.sim.writers import read_ply_labels
+    """Median / p90 distance (mm) from the plant points to the simulator's plant mesh, mapped into
+    the truth frame through the first used view's true camera pose (sim_truth, scoring only)."""
+    from phenorig.sim.scoring import analysis_to_sim, score, truth_scene
 
-    v, tri, _, lab = read_ply_labels(store.parent / "truth.ply")
-    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(tri[lab > 0]))
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
-    r = SessionReader(store)
-    cam = r.stream(f"cameras/{r.cameras()[0]}")
-    st, cal = cam.attrs["sim_truth"], cam.attrs["calibration"]
-    d2c = np.eye(4)
-    d2c[:3, :3] = np.reshape(cal["depth_to_color"]["rotation"], (3, 3))
-    d2c[:3, 3] = cal["depth_to_color"]["translation"]
-    color2tt = np.asarray(st["cam2turntable"][frame_index_of_pose0]) @ np.linalg.inv(d2c)
-    T = np.linalg.inv(np.asarray(st["plant2turntable"])) @ color2tt @ np.linalg.inv(result.view_poses[0])
-    p = np.asarray(result.cloud.points) @ T[:3, :3].T + T[:3, 3]
-    d = scene.compute_distance(o3d.core.Tensor(p.astype(np.float32))).numpy() * 1e3
-    return float(np.median(d)), float(np.quantile(d, 0.9)), len(d)
+    T = analysis_to_sim(store, frame_index_of_pose0, result.view_poses[0])
+    s = score(np.asarray(result.cloud.points), T, truth_scene(store.parent))
+    return s["median_mm"], s["p90_mm"], s["points"]
 
 
 PARAMS = ReconstructParams(continuous=ContinuousParams(views=VIEWS))
