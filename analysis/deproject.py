@@ -10,7 +10,7 @@ measured in, so turntable calibration and clouds agree.
 
 Invalid pixels: raw 0 (no return) and 65535 (saturated), depth outside ``depth_range_m``, points
 that project outside the colour image (when colour is required) and, optionally, "flying pixels" on
-depth edges (a jump to a 4-neighbour larger than ``edge_jump_rel`` x depth).
+depth edges: mixed returns whose depth lies between the two sides of a jump (:func:`flying_pixels`).
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ import numpy as np
 
 from phenorig.analysis.errors import CalibrationError
 
+EDGE_MODES = ("mixed", "jump")
 MODELS = ("none", "brown_conrady", "modified_brown_conrady", "inverse_brown_conrady", "kannala_brandt4")
 
 
@@ -185,12 +186,67 @@ def _ray_map(intr: StreamIntrinsics, stride: int) -> tuple[np.ndarray, np.ndarra
 @dataclass(frozen=True)
 class DeprojectParams:
     """Depth validity limits. D435i: 0.3-1.5 m suits a 0.6-0.9 m turntable (ideal range 0.3-3 m);
-    Kinect v2 measures from 0.5 m (seed 004 mounts it at 0.94 m)."""
+    Kinect v2 measures from 0.5 m (seed 004 mounts it at 0.94 m).
+
+    Flying pixels (:func:`flying_pixels`): ``edge_jump_rel`` x depth is the jump to a 4-neighbour
+    that makes a pixel a depth-edge pixel (None: no filter); in ``edge_mode`` "mixed" (default) an
+    edge pixel is dropped only when its depth is more than ``flying_tolerance_rel`` x depth away from
+    both its nearest and its farthest 8-neighbour; "jump" drops every edge pixel (the old rule)."""
 
     depth_range_m: tuple[float, float] = (0.2, 1.6)
     stride: int = 1
     edge_jump_rel: float | None = 0.03
+    flying_tolerance_rel: float = 0.01
+    edge_mode: str = "mixed"
     require_color: bool = True
+
+    def __post_init__(self) -> None:
+        if self.edge_mode not in EDGE_MODES:
+            msg = f"DeprojectParams.edge_mode {self.edge_mode!r} is unknown; use one of {', '.join(EDGE_MODES)}"
+            raise ValueError(msg)
+
+
+def _neighbours(z: np.ndarray, valid: np.ndarray, offsets: tuple[tuple[int, int], ...]) -> tuple[np.ndarray, np.ndarray]:
+    """(nearest, farthest) valid neighbour depth per pixel over ``offsets`` (inf / -inf where none)."""
+    h, w = z.shape
+    near = np.pad(np.where(valid, z, np.inf), 1, mode="constant", constant_values=np.inf)
+    far = np.pad(np.where(valid, z, -np.inf), 1, mode="constant", constant_values=-np.inf)
+    zmin = np.full(z.shape, np.inf)
+    zmax = np.full(z.shape, -np.inf)
+    for dy, dx in offsets:
+        zmin = np.minimum(zmin, near[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w])
+        zmax = np.maximum(zmax, far[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w])
+    return zmin, zmax
+
+
+_N4 = ((0, 1), (0, -1), (1, 0), (-1, 0))
+_N8 = _N4 + ((1, 1), (1, -1), (-1, 1), (-1, -1))
+
+
+def flying_pixels(z: np.ndarray, valid: np.ndarray, jump_rel: float, tolerance_rel: float = 0.01, mode: str = "mixed") -> np.ndarray:
+    """Mask of flying pixels of a depth image ``z`` (m; ``valid`` marks pixels with a return).
+
+    A time-of-flight pixel that straddles a depth edge integrates both returns and reports a depth in
+    between (seed 000 §4, "loss of pixels at the edge of leaves"; the simulator's Kinect v2 model
+    does this to 60 % of the pixels at a jump). Edge pixels are those with a jump > ``jump_rel`` x z
+    to a valid 4-neighbour. Mode "jump" drops all of them; that also drops the real surface on both
+    sides of every edge, i.e. everything one or two pixels wide: a sugar-beet petiole (3-5 mm) seen
+    by the Kinect v2 (2.2 mm per pixel at 0.8 m) vanished in every view, the blades came apart from
+    the crown and the background-cluster removal dropped half of them (coverage of the truth mesh
+    37 %). Mode "mixed" (default) drops an edge pixel only when it is a mixed return: more than
+    ``tolerance_rel`` x z (1 %: 8 mm at 0.8 m, about 4x the Kinect's noise there) beyond its nearest
+    valid 8-neighbour and short of its farthest. Mixed returns that land within the tolerance of one
+    side stay; they sit within 8 mm of a real surface along the ray, and, unlike the surface, they
+    are at a different place in every view, so the fused cloud's outlier filters remove them.
+    """
+    zmin4, zmax4 = _neighbours(z, valid, _N4)
+    jump = np.maximum(np.where(np.isfinite(zmin4), z - zmin4, 0.0), np.where(np.isfinite(zmax4), zmax4 - z, 0.0))
+    edge = valid & (jump > jump_rel * z)
+    if mode == "jump":
+        return edge
+    zmin8, zmax8 = _neighbours(z, valid, _N8)
+    tol = tolerance_rel * z
+    return edge & (z - zmin8 > tol) & (zmax8 - z > tol)
 
 
 @dataclass
@@ -220,12 +276,7 @@ def deproject(
     ok = in_range
     n_edge = 0
     if params.edge_jump_rel is not None:
-        zp = np.pad(np.where(valid, z, 0.0), 1, mode="edge")
-        jump = np.zeros_like(z)
-        for dy, dx in ((0, 1), (2, 1), (1, 0), (1, 2)):
-            nb = zp[dy : dy + z.shape[0], dx : dx + z.shape[1]]
-            jump = np.maximum(jump, np.where(nb > 0, np.abs(nb - z), 0.0))
-        edge = ok & (jump > params.edge_jump_rel * z)
+        edge = ok & flying_pixels(z, valid, params.edge_jump_rel, params.flying_tolerance_rel, params.edge_mode)
         n_edge = int(edge.sum())
         ok = ok & ~edge
     rx, ry = _ray_map(cam.depth, s)

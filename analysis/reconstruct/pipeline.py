@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import open3d as o3d
 
-from phenorig.analysis.deproject import DeprojectParams, deproject
+from phenorig.analysis.deproject import EDGE_MODES, DeprojectParams, deproject
 from phenorig.analysis.errors import CalibrationError, RegistrationError, TooFewViewsError
 from phenorig.analysis.filters import (
     Plane,
@@ -72,6 +72,8 @@ class ReconstructParams:
     stride_spacing_m: float = 0.0025  # auto stride: the coarsest pixel step whose spacing at 0.75 m stays below this
     depth_range_m: tuple[float, float] = (0.2, 1.6)
     edge_jump_rel: float | None = 0.03
+    flying_tolerance_rel: float = 0.01  # deproject.flying_pixels: mixed returns only, thin structures kept
+    edge_mode: str = "mixed"  # "jump": drop every depth-edge pixel (the old rule; loses Kinect petioles)
     view_voxel_m: float = 0.0015
     registration: RegistrationParams = RegistrationParams()
     refine: bool = True
@@ -101,6 +103,9 @@ class ReconstructParams:
             raise ValueError(msg)
         if self.min_views < 2:
             msg = f"min_views must be >= 2, got {self.min_views}"
+            raise ValueError(msg)
+        if self.edge_mode not in EDGE_MODES:
+            msg = f"edge_mode {self.edge_mode!r} is not one of {', '.join(EDGE_MODES)}"
             raise ValueError(msg)
 
     def to_dict(self) -> dict[str, Any]:
@@ -183,7 +188,8 @@ def effective_stride(params: ReconstructParams, sess: Session) -> int:
 
 
 def _read_views(sess: Session, ks: list[int], params: ReconstructParams, timer: _Timer) -> tuple[list[o3d.geometry.PointCloud], list[dict[str, Any]]]:
-    dp = DeprojectParams(depth_range_m=params.depth_range_m, stride=effective_stride(params, sess), edge_jump_rel=params.edge_jump_rel)
+    dp = DeprojectParams(depth_range_m=params.depth_range_m, stride=effective_stride(params, sess), edge_jump_rel=params.edge_jump_rel,
+                         flying_tolerance_rel=params.flying_tolerance_rel, edge_mode=params.edge_mode)
     clouds, infos = [], []
     for k in ks:
         v = sess.view(k)

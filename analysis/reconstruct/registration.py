@@ -53,6 +53,13 @@ class RegistrationParams:
     ``max_disagree_fraction`` of the passing edges disagree with the prior, the prior has not slipped
     everywhere: ICP is what fails (a seedling's ~800 points per view; half of its edges disagreed
     and the graph doubled its projected leaf area), and the prior poses are kept.
+
+    On a closed turn the disagreeing edges must also close the loop (:func:`loop_residual`): a slipped
+    stop disagrees on both of its edges, a bumped pot on its edge and on the loop closure, and either
+    way the corrections cancel round the turn. Edges that only wandered do not cancel; when view 0's
+    points, carried once round the loop, move by more than ``max_loop_residual_m`` RMS the prior is
+    kept. (Kinect v2 sugar beet / maize: 2-3 of 36 edges 10-20 mm off passed the fraction test, and
+    the pose graph spread their sum over the turn, up to 6 deg of drift: leaves appeared twice.)
     """
 
     voxel_size: float = 0.004
@@ -69,6 +76,7 @@ class RegistrationParams:
     agree_m: float = 0.008  # RMS point displacement, prior vs ICP
     agree_deg: float = 15.0
     max_disagree_fraction: float = 0.25
+    max_loop_residual_m: float = 0.008  # RMS point displacement of view 0 once round the loop
 
 
 @contextlib.contextmanager
@@ -275,7 +283,36 @@ def register_views(
     ok = [e for e in edges if e.ok]
     if sum(not e.agrees for e in ok) > params.max_disagree_fraction * len(ok):
         return [np.asarray(p) for p in init_poses], edges  # ICP disagrees everywhere: it, not the prior, fails
+    if closed and params.loop_closure and len(clouds) > 2:
+        resid = loop_residual(edges, init_poses, np.asarray(clouds[0].points))
+        if resid > params.max_loop_residual_m:
+            for e in edges:
+                if e.ok and not e.agrees:
+                    e.reason = f"disagrees with the prior but the loop does not close ({resid * 1e3:.0f} mm): ICP noise, prior kept"
+            return [np.asarray(p) for p in init_poses], edges  # the corrections do not close the loop
     return optimise_pose_graph(init_poses, edges, params), edges
+
+
+def loop_residual(edges: list[Edge], init_poses: list[np.ndarray], points: np.ndarray) -> float:
+    """RMS displacement (m) of view 0's ``points`` carried once round the neighbour loop 0 -> 1 -> ...
+    -> n-1 -> 0 by the edges' transforms (the prior's where an edge is missing or failed).
+
+    The prior poses close the loop exactly, so the residual is what the disagreeing edges add. A real
+    slipped stop is seen on both of its edges with opposite corrections, a bumped pot on its edge and
+    on the loop closure: either way the corrections cancel round the loop. Noisy ICP on sparse views
+    (Kinect v2 at 512x424: 2-3 of 36 edges off by 10-20 mm) does not cancel; fed to the pose graph
+    as certain odometry, such edges made Open3D spread their sum over the whole turn (up to 6 deg of
+    drift, maize leaves appearing twice).
+    """
+    n = len(init_poses)
+    by_pair = {(e.source, e.target): e for e in edges}
+    L = np.eye(4)
+    for s in range(n):
+        t = (s + 1) % n
+        e = by_pair.get((s, t))
+        T = e.transformation if e is not None and e.ok else np.linalg.inv(init_poses[t]) @ init_poses[s]
+        L = np.asarray(T) @ L
+    return rms_displacement(np.eye(4), L, points)
 
 
 def icp_chain_reference(

@@ -59,12 +59,14 @@ def test_deproject_flat_wall_counts_invalid_pixels_and_colours():
     depth[0, :10] = 0  # no return
     depth[1, :5] = 65535  # saturated
     depth[2, :3] = 100  # 0.1 m: below the range
-    depth[10:20, 10:20] = 1400  # a step: its border pixels are flying-pixel candidates
+    depth[10:20, 10:20] = 1400  # a clean step: both sides are real surfaces, nothing is dropped
+    depth[10:20, 9] = 1000  # mixed returns between the two sides: flying pixels
     color = np.zeros((48, 64, 3), np.uint8)
     color[..., 1] = 200
     d = deproject(depth, cam, color, DeprojectParams(depth_range_m=(0.2, 1.6)))
     c = d.counts
-    assert c["no_depth"] == 15 and c["out_of_range"] == 3 and c["edge"] > 0
+    assert c["no_depth"] == 15 and c["out_of_range"] == 3 and c["edge"] == 10
+    assert np.sum(np.abs(d.points[:, 2] - 1.4) < 1e-9) == 100
     wall = d.points[np.abs(d.points[:, 2] - 0.7) < 1e-9]
     assert len(wall) > 0
     # the 15 mm depth->colour baseline moves points in colour-camera x, not z
