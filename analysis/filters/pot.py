@@ -3,8 +3,10 @@
 Everything at or below the soil (the soil itself, the pot's outer wall, the turntable plate) is cut at
 ``soil_tolerance``; the pot rim, which stands a little above the soil, is found as a ring: a circle
 fitted by RANSAC to the points of the low slab 0 < z < ``rim_height`` (algebraic Kasa fit). Points
-within ``rim_tolerance`` of that circle in the slab are removed. A plant's stem is thin and sits at the
-centre, so it never supports a pot-sized circle.
+within ``rim_tolerance`` of that circle in the slab are removed, with everything outside the circle
+up to the rim's measured top (98th percentile of the ring's heights): low sugar-beet blades lying
+out over the rim stay. A plant's stem is thin and sits at the centre, so it never supports a
+pot-sized circle.
 """
 
 from __future__ import annotations
@@ -61,7 +63,9 @@ def remove_pot(
     if fit is not None and fit[2].mean() >= min_rim_fraction:
         centre, radius, _ = fit
         ring = np.abs(np.linalg.norm(pts[:, :2] - centre, axis=1) - radius) < rim_tolerance
-        # the rim and everything outside it within the slab (pot lip, plate edge)
+        # the rim and everything outside it up to the rim's top (pot lip, plate edge); a blade lying
+        # out over the rim is above it, so the slab is cut only to the rim's measured top
+        rim_top = float(np.quantile(pts[slab & ring, 2], 0.98)) + rim_tolerance / 2
         outside = np.linalg.norm(pts[:, :2] - centre, axis=1) > radius - rim_tolerance
-        keep &= ~(slab & (ring | outside))
+        keep &= ~(slab & (ring | outside) & (pts[:, 2] <= rim_top))
     return select(cloud, keep)

@@ -189,3 +189,19 @@ def test_remove_pot_keeps_the_stem_and_drops_soil_and_rim():
     out = np.asarray(F.remove_pot(cloud(np.vstack([rim, soil, stem]))).points)
     assert len(out) >= 290
     assert np.hypot(out[:, 0], out[:, 1]).max() < 0.01
+
+
+def test_remove_pot_keeps_a_low_blade_lying_out_over_the_rim():
+    """A sugar-beet blade drooping out over a 2 cm rim at 2.5-3.5 cm (inside the 4 cm slab) is plant;
+    the plate edge outside the rim below the rim's top is not."""
+    t = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    rim = np.concatenate([np.c_[0.07 * np.cos(t), 0.07 * np.sin(t), np.full(400, z)] for z in (0.01, 0.015, 0.02)])
+    g = np.stack(np.meshgrid(np.linspace(0.08, 0.14, 30), np.linspace(-0.02, 0.02, 12)), -1).reshape(-1, 2)
+    blade = np.c_[g, 0.025 + 0.15 * (g[:, 0] - 0.08)]  # sloping from 2.5 to 3.4 cm
+    plate = np.c_[0.09 * np.cos(t[:100]), 0.09 * np.sin(t[:100]), np.full(100, 0.012)]
+    stem = np.c_[np.full(300, 0.001), np.zeros(300), np.linspace(0.0, 0.3, 300)]
+    out = np.asarray(F.remove_pot(cloud(np.vstack([rim, blade, plate, stem]))).points)
+    r = np.hypot(out[:, 0], out[:, 1])
+    assert ((r > 0.075) & (out[:, 2] > 0.024)).sum() == len(blade)  # every blade point kept
+    assert ((r > 0.075) & (out[:, 2] < 0.02)).sum() == 0  # the plate edge is cut
+    assert ((np.abs(r - 0.07) < 0.003) & (out[:, 2] < 0.021)).sum() == 0  # so is the rim
