@@ -38,6 +38,8 @@ def run(args: argparse.Namespace) -> int:
             ok = False
             print(f"  recording problem: {oc.record_reason}")
         if not oc.traits:
+            if str(oc.analysis_status).startswith("failed"):
+                ok = False  # the exit code says that a plant's analysis failed
             print(f"  traits: none ({oc.analysis_status})")
             continue
         print(f"  analysis: {oc.analysis_status}")

@@ -26,6 +26,22 @@ campaign = "demotest"
 """
 
 
+def test_demo_exit_code_says_when_a_plants_analysis_failed(tmp_path, monkeypatch, capsys):
+    spec = tmp_path / "spec.toml"
+    spec.write_text(SPEC)
+
+    def broken(store, out_dir):
+        msg = f"{store}: no soil plane found (test)"
+        raise ValueError(msg)
+
+    monkeypatch.setattr(demo, "_analysis", lambda: (broken, ""))
+    from phenorig.cli import main
+
+    assert main(["demo", "--spec", str(spec), "--out", str(tmp_path / "out")]) == 1
+    out = capsys.readouterr().out
+    assert "recorded complete" in out and "failed: ValueError" in out and "no soil plane found" in out
+
+
 def test_demo_records_through_the_session_and_says_when_analysis_is_missing(tmp_path, monkeypatch, capsys):
     spec = tmp_path / "spec.toml"
     spec.write_text(SPEC)
