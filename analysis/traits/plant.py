@@ -99,7 +99,7 @@ def _canopy(out: PlantTraits, plant_pts: np.ndarray, stem_pts: np.ndarray, param
     seg = out.segmentation
     if seg is not None and params.species == "maize" and len(seg.stem.slabs) > 1:
         # the stem as its fitted rings (noise-free), like the leaves as their outlines
-        sl = seg.stem.slabs
+        sl = stem_rings(seg.stem.slabs, out.stem_diameter_m)
         ang = np.linspace(0, 2 * np.pi, 24, endpoint=False)
         rings = np.concatenate([np.c_[c[1] + c[3] * np.cos(ang), c[2] + c[3] * np.sin(ang), np.full(24, c[0])] for c in sl])
         model_pts = canopy_from_outlines(outlines, rings)
@@ -114,6 +114,19 @@ def _canopy(out: PlantTraits, plant_pts: np.ndarray, stem_pts: np.ndarray, param
     if r is not None:
         out.projected_area_m2 = r[0]
         prov["projected_area_m2"] = {**r[1], "alternatives": {"grid_occupancy_1mm": alt.get("projected_area_m2")}}
+
+
+def stem_rings(slabs: np.ndarray, stem_diameter_m: float) -> np.ndarray:
+    """The tracker's stem rings ``(z, cx, cy, r)`` rescaled so that their median radius is half the
+    fitted stem diameter. The tracker's rings follow the innermost points of a noisy, leaf-base
+    cluttered shell and come out several mm off (5-6 mm on a stem of 2.2 mm radius), which inflates
+    the canopy hull; the cylinder fit (``stem_diameter``) is the better radius, the rings keep the
+    stem's axis and taper. Without a finite diameter the rings are returned unchanged."""
+    sl = np.array(slabs, dtype=np.float64, copy=True)
+    med = float(np.median(sl[:, 3])) if len(sl) else 0.0
+    if np.isfinite(stem_diameter_m) and stem_diameter_m > 0 and med > 0:
+        sl[:, 3] *= 0.5 * stem_diameter_m / med
+    return sl
 
 
 def _radius_at(seg: OrganSegmentation, leaf_index: int) -> float | None:

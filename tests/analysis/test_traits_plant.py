@@ -124,3 +124,18 @@ def test_sugar_beet_blade_only() -> None:
     assert pt.leaf_count == 6
     assert np.isnan(pt.stem_diameter_m)
     assert pt.total_leaf_area_m2 == pytest.approx(truth["total_leaf_area_m2"], rel=0.08)
+
+
+def test_stem_rings_take_the_fitted_stem_radius() -> None:
+    """The canopy's stem rings keep the tracker's axis and taper but the cylinder fit's radius: the
+    tracker's rings sit mm outside a thin stem (5-6 mm on a 2.2 mm stem) and inflate the hull."""
+    from phenorig.analysis.traits.plant import stem_rings
+
+    z = np.linspace(0.005, 0.1, 20)
+    slabs = np.c_[z, np.full(20, 0.001), np.full(20, -0.002), np.linspace(0.006, 0.004, 20)]
+    sl = stem_rings(slabs, 0.0044)
+    assert np.median(sl[:, 3]) == pytest.approx(0.0022, rel=1e-9)
+    assert np.allclose(sl[:, :3], slabs[:, :3])  # axis and heights untouched
+    assert sl[-1, 3] / sl[0, 3] == pytest.approx(slabs[-1, 3] / slabs[0, 3])  # taper kept
+    assert np.allclose(stem_rings(slabs, float("nan")), slabs)  # no diameter: the tracker's rings
+    assert slabs[0, 3] == 0.006  # input not modified
