@@ -15,7 +15,8 @@ always) separate Euclidean clusters. So the default ``method="stem_cylinder"``:
    002); a cluster that still holds several leaves is split by its leaf tips (``split="persistence"``):
    the geodesic distance over the surface from where the cluster leaves the stem zone grows along
    every leaf to its tip, so each leaf is one maximum that persists (0-dim persistence, ToMATo rule)
-   by at least ``tip_persistence_m`` and starts within ``base_reach_m`` of the stem; its basin is
+   by at least ``tip_persistence_m`` and starts within ``base_reach_m`` of the stem (or, a leaf lying
+   along a longer one from the stem out, within ``base_fraction`` of its tip's distance); its basin is
    the leaf. This splits leaves merged in the noisy shell of a fused stem (a leaf and the one two
    nodes up on the same side), which have one attachment only. ``split="geodesic"`` (separate
    attachments near the stem, geodesic assignment) and ``split="region_growing"`` (seeds 001/002's
@@ -90,7 +91,8 @@ class OrganParams:
     tip_persistence_m: float = 0.012  # a leaf tip stands this far (geodesically) above where it meets another leaf
     source_band_m: float = 0.003  # geodesic sources: cluster points this close to the stem zone
     persistence_voxel_m: float = 0.003  # grid of the tip persistence graph
-    base_reach_m: float = 0.02  # a leaf's basin reaches within this (geodesically) of the stem zone
+    base_reach_m: float = 0.02  # a leaf's basin reaches within this (geodesically) of the stem zone ...
+    base_fraction: float = 0.6  # ... or within this share of its own tip's distance (a leaf lying along another)
     attach_reach_m: float = 0.006  # a cluster's points this far beyond the stem shell are its attachments
     min_attachment_points: int = 5
     split_min_fraction: float = 0.2  # a region-growing split keeps regions at least this share of the cluster
@@ -297,6 +299,7 @@ def segment_organs(points: np.ndarray, params: OrganParams = OrganParams()) -> O
             "split": params.split,
             "tip_persistence_m": params.tip_persistence_m,
             "base_reach_m": params.base_reach_m,
+            "base_fraction": params.base_fraction,
             "min_leaf_reach_m": params.min_leaf_reach_m,
             "region_growing_angle_deg": params.region_growing.angle_deg,
             "region_growing_curvature": params.region_growing.curvature,
@@ -469,10 +472,16 @@ def _split_persistence(v: np.ndarray, idx: np.ndarray, stem: Stem, params: Organ
     src = np.flatnonzero(s <= s.min() + params.source_band_m)
     g = radius_graph(q, max(params.cluster_radius_m, 1.8 * params.persistence_voxel_m))
     geo = geodesic_distance(g, src)
-    lab_q, _, _ = persistent_maxima(g, geo, params.tip_persistence_m)
+    lab_q, peaks, _ = persistent_maxima(g, geo, params.tip_persistence_m)
     # a leaf starts at the stem (crown): a basin that begins far out along the surface is a lobe of
     # a leaf with holes in it (sparse ToF clouds), not a leaf of its own
-    starts = {int(k): bool(np.any(geo[lab_q == k] <= params.base_reach_m)) for k in np.unique(lab_q[lab_q >= 0])}
+    # — except a leaf lying along its neighbour from the stem out (maize leaf 1 along leaf 3 on the same
+    # side): the contact strip goes to the longer leaf, so the short leaf's basin starts only where
+    # the two part, still within the inner half of its own length
+    starts = {
+        int(k): bool(np.min(geo[lab_q == k]) <= max(params.base_reach_m, params.base_fraction * float(geo[peaks[k]])))
+        for k in np.unique(lab_q[lab_q >= 0])
+    }
     lab = lab_q[coarse.inverse]
     ids = [k for k in np.unique(lab) if k >= 0]
     if len(ids) < 2:

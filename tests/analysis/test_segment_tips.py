@@ -80,3 +80,29 @@ def test_persistence_split_beats_attachment_split_on_merged_bases() -> None:
     pts, _ = stem_with_leaves(SAME_SIDE, 0.0008, bridge=True)
     assert segment_organs(pts, OrganParams(split="persistence")).leaf_count == 3
     assert segment_organs(pts, OrganParams(split="geodesic")).leaf_count == 2
+
+
+def test_short_leaf_lying_along_a_longer_one_from_the_stem_is_its_own_leaf() -> None:
+    # maize leaf 1 lying on leaf 3 (same side) from the stem out and parting from it half-way: the
+    # contact strip goes to leaf 3's basin, so leaf 1's basin only starts ~3 cm out, beyond
+    # base_reach_m; it is still a leaf, because it starts within the inner half of its own length
+    pts, truth = stem_with_leaves([(0.018, np.pi, 0.1, np.radians(40)), (0.03, 0.0, 0.15, np.radians(45))], 0.0006)
+    out = np.array([1.0, 0, 0])
+    d3 = np.sin(np.radians(45)) * out + np.cos(np.radians(45)) * np.array([0, 0, 1.0])
+    p0 = 0.005 * out + [0, 0, 0.03 - 0.0025]  # 2.5 mm under leaf 3: one Euclidean cluster with it
+    bend = p0 + 0.04 * d3
+    tip = bend + 0.04 * np.array([np.cos(np.radians(10)), 0, -np.sin(np.radians(10))])  # parts, nearly flat
+    side = np.array([0, 1.0, 0])
+    leaf1 = np.vstack([strip(p0, bend, 0.01, 1200, side), strip(bend, tip, 0.01, 1400, side)])
+    pts = np.vstack([pts, leaf1 + RNG.normal(0, 0.0006, leaf1.shape)])
+    truth = np.concatenate([truth, np.full(len(leaf1), 9)])
+    old = segment_organs(pts, OrganParams(base_fraction=0.0))  # base_reach_m alone, as before
+    seg = segment_organs(pts, OrganParams())
+    assert old.leaf_count == 2
+    assert seg.leaf_count == 3
+    found = [np.bincount(truth[seg.leaf_mask(i)], minlength=10) for i in range(1, 4)]
+    own = [int(f.argmax()) for f in found]
+    assert sorted(own) == [2, 3, 9]
+    leaf1_found = found[own.index(9)]
+    # the part beyond the contact (its far half) is found; the contact strip stays with leaf 3
+    assert leaf1_found[9] >= 0.4 * len(leaf1) and leaf1_found[9] >= 0.85 * leaf1_found.sum()
