@@ -218,6 +218,20 @@ def _edge_summary(n: int, edges: list[Edge]) -> list[dict[str, Any]]:
     return out
 
 
+def _accept_views(infos: list[dict[str, Any]], edges: list[Edge] | None, report: dict[str, Any]) -> list[int]:
+    """Per-view registration figures into ``infos`` and the report's ``views`` / ``views_used`` /
+    ``views_rejected``; returns the indices of the accepted views (all of them without ``edges``:
+    registration was off)."""
+    summary = _edge_summary(len(infos), edges) if edges is not None else [{"accepted": True} for _ in infos]
+    for info, s in zip(infos, summary, strict=True):
+        info.update(s)
+    used = [i for i, s in enumerate(summary) if s["accepted"]]
+    report["views"] = infos
+    report["views_used"] = used
+    report["views_rejected"] = [i for i in range(len(infos)) if i not in used]
+    return used
+
+
 def _horizontal_planes(cloud: o3d.geometry.PointCloud, threshold: float, max_planes: int = 6) -> list[tuple[Plane, np.ndarray]]:
     """Up to ``max_planes`` RANSAC planes within 25 deg of +z, each with its inlier points."""
     pts = np.asarray(cloud.points)
@@ -416,16 +430,10 @@ def _turntable(sess: Session, params: ReconstructParams, report: dict[str, Any],
         closed = angular_coverage_deg(angles) >= 300.0
         poses, edges = register_views(prepared, poses0, rp, closed=closed)
         timer.mark("register")
-        summary = _edge_summary(len(cropped), edges)
         report["edges"] = [e.to_dict() for e in edges]
     else:
-        poses, summary = poses0, [{"accepted": True} for _ in cropped]
-    for info, s in zip(infos, summary, strict=True):
-        info.update(s)
-    used = [i for i, s in enumerate(summary) if s["accepted"]]
-    report["views"] = infos
-    report["views_used"] = used
-    report["views_rejected"] = [i for i in range(len(cropped)) if i not in used]
+        poses, edges = poses0, None
+    used = _accept_views(infos, edges, report)
     if len(used) < params.min_views:
         msg = (
             f"{sess.path}: only {len(used)} of {len(cropped)} views passed registration (need >= {params.min_views}); "
@@ -510,17 +518,11 @@ def _platform(sess: Session, params: ReconstructParams, report: dict[str, Any], 
     if params.platform_icp:
         prepared = [prepare(c, rp.voxel_size) for c in clouds]
         poses, edges = register_views(prepared, poses, rp, closed=False)
-        summary = _edge_summary(len(clouds), edges)
         report["edges"] = [e.to_dict() for e in edges]
         timer.mark("register")
     else:
-        summary = [{"accepted": True} for _ in clouds]
-    for info, s in zip(infos, summary, strict=True):
-        info.update(s)
-    used = [i for i, s in enumerate(summary) if s["accepted"]]
-    report["views"] = infos
-    report["views_used"] = used
-    report["views_rejected"] = [i for i in range(len(clouds)) if i not in used]
+        edges = None
+    used = _accept_views(infos, edges, report)
     if len(used) < params.min_views:
         msg = f"{sess.path}: only {len(used)} frames passed registration (need >= {params.min_views}); see the report"
         raise RegistrationError(msg)
