@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import time
 from abc import abstractmethod
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
 
 from phenorig.drivers.base import Device
-from phenorig.drivers.errors import DeviceDisconnectedError, DeviceInitError, DeviceTimeoutError
+from phenorig.drivers.errors import DeviceDisconnectedError, DeviceInitError, DeviceTimeoutError, EndOfRecordingError
 
 #: distortion models, named as librealsense names them (rs.distortion.*)
 DISTORTION_MODELS = ("none", "brown_conrady", "modified_brown_conrady", "inverse_brown_conrady", "kannala_brandt4")
@@ -239,6 +240,19 @@ class Camera(Device):
                 self.counters["timeouts"] += 1
                 msg = f"no frameset from {self.url} within {timeout:.1f} s"
                 raise DeviceTimeoutError(msg)
+
+    def iter_frames(self, timeout: float = 1.0) -> Iterator[Frameset]:
+        """Every frameset of a recording, until it has played to its end (``timeout`` per frameset).
+
+        On a live camera this never ends; errors other than :class:`EndOfRecordingError` (a
+        timeout, an unplug) propagate as from :meth:`wait_frames`.
+        """
+        while True:
+            try:
+                fs = self.wait_frames(timeout)
+            except EndOfRecordingError:
+                return
+            yield fs
 
     def poll_motion(self) -> list[MotionSample]:
         """IMU samples that arrived since the last call (empty for cameras without an IMU)."""

@@ -17,7 +17,6 @@ from phenorig.drivers.errors import (
     DeviceDisconnectedError,
     DeviceInitError,
     DeviceNotAvailableError,
-    EndOfRecordingError,
     NotARecordingError,
     UnknownDeviceError,
 )
@@ -59,20 +58,11 @@ def archive(tmp_path_factory: pytest.TempPathFactory) -> dict:
     return {"path": path, "frames": frames, "sequences": [7, 8, 10, 11]}
 
 
-def _read_all(cam, timeout: float = 2.0) -> list:
-    out = []
-    while True:
-        try:
-            out.append(cam.wait_frames(timeout))
-        except EndOfRecordingError:
-            return out
-
-
 def test_every_frame_timestamp_and_parameter_comes_back(archive: dict) -> None:
     with open_device(f"fake+kinect2://{archive['path']}?ir=1&pipeline=cpu") as cam:
         assert isinstance(cam, Kinect2Camera) and cam.pipeline_name == "cpu"
         cam.start()
-        framesets = _read_all(cam)
+        framesets = list(cam.iter_frames(2.0))
         cal, info = cam.calibration, cam.info
     assert info.serial == "012345344247" and info.model == "Kinect v2"
     assert [fs.frame_number for fs in framesets] == archive["sequences"]
@@ -94,7 +84,7 @@ def test_every_frame_timestamp_and_parameter_comes_back(archive: dict) -> None:
 def test_sequence_gaps_are_drops(archive: dict) -> None:
     with open_device(f"fake+kinect2://{archive['path']}") as cam:
         cam.start()
-        framesets = _read_all(cam)
+        framesets = list(cam.iter_frames(2.0))
         stats = cam.stats()
     assert stats["drops"] == 1 and stats["drops_color"] == 1
     assert [fs.metadata["drops"] for fs in framesets] == [0, 0, 1, 0]
@@ -104,7 +94,7 @@ def test_sequence_gaps_are_drops(archive: dict) -> None:
 def test_hang_is_cured_by_a_counted_restart(archive: dict) -> None:
     with open_device(f"fake+kinect2://{archive['path']}?hang_after=2&hang_timeout=0.1") as cam:
         cam.start()
-        framesets = _read_all(cam)
+        framesets = list(cam.iter_frames(2.0))
         assert cam.stats()["restarts"] == 1
     assert [fs.frame_number for fs in framesets] == archive["sequences"]
 
@@ -174,7 +164,7 @@ def test_real_time_fake_keeps_the_recorded_pace(archive: dict) -> None:
     with open_device(f"fake+kinect2://{archive['path']}?real_time=1") as cam:
         cam.start()
         t0 = time.monotonic()
-        framesets = _read_all(cam)
+        framesets = list(cam.iter_frames(2.0))
         elapsed = time.monotonic() - t0
     assert len(framesets) == 4
     assert elapsed >= 3 * 0.033  # frames 33.4 ms apart in the archive

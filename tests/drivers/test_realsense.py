@@ -13,11 +13,10 @@ import numpy as np
 import pyrealsense2 as rs
 import pytest
 
-from phenorig.drivers.camera import Camera, MotionSample
+from phenorig.drivers.camera import MotionSample
 from phenorig.drivers.errors import (
     DeviceDisconnectedError,
     DeviceInitError,
-    EndOfRecordingError,
     NotARecordingError,
     StreamModeError,
     UnknownDeviceError,
@@ -56,15 +55,6 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> dict:
     return {"path": path, "frames": fr, "motion": motion}
 
 
-def _read_all(cam: Camera, timeout: float = 3.0) -> list:
-    out = []
-    while True:
-        try:
-            out.append(cam.wait_frames(timeout))
-        except EndOfRecordingError:
-            return out
-
-
 def test_playback_returns_every_frame_timestamp_and_intrinsic(recording: dict) -> None:
     cal = _calibration()
     with open_device(f"realsense+file://{recording['path']}") as cam:
@@ -79,7 +69,7 @@ def test_playback_returns_every_frame_timestamp_and_intrinsic(recording: dict) -
         np.testing.assert_allclose(got_cal.depth_to_color.matrix, cal.depth_to_color.matrix, atol=1e-6)
         assert got_cal.depth_scale == pytest.approx(0.001)
         cam.start()
-        framesets = _read_all(cam)
+        framesets = list(cam.iter_frames(3.0))
         motion = cam.drain_motion()
     assert [fs.frame_number for fs in framesets] == NUMBERS
     for fs, (t_ns, color, depth) in zip(framesets, recording["frames"], strict=True):
@@ -100,7 +90,7 @@ def test_playback_returns_every_frame_timestamp_and_intrinsic(recording: dict) -
 def test_frame_number_gaps_are_drops(recording: dict) -> None:
     with open_device(f"realsense+file://{recording['path']}?motion=0") as cam:
         cam.start()
-        framesets = _read_all(cam)
+        framesets = list(cam.iter_frames(3.0))
         stats = cam.stats()
     assert stats["drops"] == 3 and stats["drops_depth"] == 3 and stats["drops_color"] == 3
     assert [fs.metadata["drops"] for fs in framesets] == [0, 0, 0, 1, 0, 0, 2, 0]
@@ -120,7 +110,7 @@ def test_unplug_raises_and_reconnect_resumes(recording: dict) -> None:
                 cam.wait_frames(3.0)
         assert not cam.streaming
         cam.reconnect(attempts=2, backoff_s=0.05)
-        rest = _read_all(cam)
+        rest = list(cam.iter_frames(3.0))
         assert cam.stats()["reconnects"] == 1
     finally:
         cam.close()
@@ -184,7 +174,7 @@ def test_infrared_stream_when_enabled(tmp_path: Path) -> None:
     with open_device(f"realsense+file://{path}?ir=1&motion=0") as cam:
         assert cam.calibration.ir is not None and cam.calibration.ir.fx == pytest.approx(cam.calibration.depth.fx)
         cam.start()
-        got = _read_all(cam)
+        got = list(cam.iter_frames(3.0))
     assert [fs.frame_number for fs in got] == [1, 2, 3]
     for fs, (_t, color, depth, ir) in zip(got, fr, strict=True):
         assert fs.ir.dtype == np.uint16
@@ -198,7 +188,7 @@ def test_time_domain_is_noted_per_frame(tmp_path: Path) -> None:
     write_recording(path, calibration=_calibration(), frames=_frames(2), time_domain="global_time")
     with open_device(f"realsense+file://{path}?motion=0") as cam:
         cam.start()
-        got = _read_all(cam)
+        got = list(cam.iter_frames(3.0))
     assert [fs.time_domain for fs in got] == ["global_time", "global_time"]
     assert all(fs.metadata["color_time_domain"] == "global_time" for fs in got)
 
@@ -219,7 +209,7 @@ def test_unplug_of_one_camera_on_a_shared_context(recording: dict, tmp_path: Pat
         with pytest.raises(DeviceDisconnectedError):
             for _ in range(len(NUMBERS)):
                 first.wait_frames(3.0)
-        assert [fs.frame_number for fs in _read_all(second)] == NUMBERS  # the other camera never noticed
+        assert [fs.frame_number for fs in list(second.iter_frames(3.0))] == NUMBERS  # the other camera never noticed
     finally:
         first.close()
         second.close()

@@ -120,17 +120,6 @@ def test_small_store_fixture_is_a_valid_session():
     assert truth["leaf_count"] == 6 and len(truth["leaves"]) == 6
 
 
-def _read_all(cam, timeout: float = 5.0) -> list:
-    from phenorig.drivers.errors import EndOfRecordingError
-
-    out = []
-    while True:
-        try:
-            out.append(cam.wait_frames(timeout))
-        except EndOfRecordingError:
-            return out
-
-
 def test_db3_through_the_realsense_driver():
     from phenorig.drivers.registry import open_device
 
@@ -139,7 +128,7 @@ def test_db3_through_the_realsense_driver():
     with open_device(f"realsense+file://{path}") as cam:
         cal = cam.calibration
         cam.start()
-        framesets = _read_all(cam)
+        framesets = list(cam.iter_frames(5.0))
     assert [fs.frame_number for fs in framesets] == expected["frame_numbers"]
     assert [fs.t_device_ns for fs in framesets] == expected["t_device_ns"]
     assert cal.depth_scale == pytest.approx(expected["calibration"]["depth_scale"])
