@@ -5,6 +5,7 @@ hardware SDK is imported.
 """
 
 from phenorig.store.check import CheckReport, check_store
+from phenorig.store.clockfit import fitted_host_times
 from phenorig.store.codecs import JpegCodec
 from phenorig.store.errors import (
     NotAStoreError,
@@ -36,5 +37,6 @@ __all__ = [
     "StreamError",
     "StreamReader",
     "check_store",
+    "fitted_host_times",
     "store_info",
 ]

@@ -19,13 +19,13 @@ from phenorig.analysis.reconstruct import ReconstructParams, reconstruct_session
 from phenorig.analysis.reconstruct.continuous import (
     ContinuousParams,
     FrameAngles,
-    fitted_host_times,
     interpolate_angles,
     select_views,
 )
 from phenorig.analysis.store_io import open_session
 from phenorig.cli import main
 from phenorig.store import SessionReader, SessionWriter
+from phenorig.store.clockfit import fitted_host_times
 
 SPEED = 40.0  # deg/s
 FPS = 4
