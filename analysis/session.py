@@ -5,9 +5,9 @@ A pure function of (store path, output directory, parameters): it reads the stor
 output directory and returns a :class:`SessionResult` with a status; it never raises for a bad plant
 or a bad store (the status says why), so a campaign on Dask (issue 9) can map it over stores.
 
-Turntable sessions hold one plant (``metadata["plant_id"]``); row (continuous) sessions are split
-into plants along the row (:mod:`phenorig.analysis.segment.row`), ids from ``metadata["plants"]`` in
-row order.
+Turntable sessions (step-and-shoot or continuous rotation) hold one plant (``metadata["plant_id"]``);
+moving-platform (row) sessions are split into plants along the row
+(:mod:`phenorig.analysis.segment.row`), ids from ``metadata["plants"]`` in row order.
 """
 
 from __future__ import annotations
@@ -132,7 +132,9 @@ def analyze_session(store_path: str | Path, out_dir: str | Path, params: Analyze
     t1 = time.perf_counter()
     plants: list[PlantTraits] = []
     masks: list[np.ndarray] = []
-    row = rec.report.get("rig") == "platform" or reader.kind == "continuous"
+    # the reconstruction decided the rig (a continuous session may be a turning turntable with one
+    # plant, reconstruct/continuous.py); only a moving platform holds a row of plants
+    row = rec.report.get("rig") == "platform"
     if row:
         ids = [str(x) for x in metadata.get("plants", [])] or None
         try:

@@ -88,6 +88,16 @@ def test_simulated_continuous_session_fuses_onto_the_truth_mesh(sim_store):
     _check_fusion(sim_store, result, "camera")
 
 
+def test_continuous_turntable_session_is_analysed_as_one_plant(sim_store, tmp_path):
+    """A continuous session on a turning turntable holds one plant (the session's plant_id), not a
+    row to be split into plants."""
+    from phenorig.analysis.session import analyze_session
+
+    res = analyze_session(sim_store, tmp_path / "out")
+    assert [p.plant_id for p in res.plants] == ["P1"], res.status
+    assert res.plants[0].leaf_count >= 4 and res.plants[0].height_m > 0.1
+
+
 def _daemon_like(sim_store, path, *, turntable=True, tt_window=None, plan_speed=SPEED, still=False, images=True, seed=1):
     """Re-record the simulated frames the way the daemon's continuous session stores them
     (``images=False``: blank frames, for the cases that fail before any frame is read)."""
