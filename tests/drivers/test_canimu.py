@@ -64,7 +64,7 @@ def test_random_frames_never_raise_and_never_hide_the_next_sample(ids, datas, ya
 def test_driver_on_a_virtual_bus():
     with open_device("fake+canimu://?fake_rate=100") as imu:
         assert imu.kind == "imu"
-        imu.read(0.3)
+        imu.read_one(timeout=10.0)  # wait until the fake streams
         t0 = time.monotonic()
         recs = read_for(imu, 1.0)
         assert 60 <= len(recs) / (time.monotonic() - t0) <= 130

@@ -90,7 +90,7 @@ def test_enu_of_a_metre_north():
 def test_streams_pjk_at_20_hz(url):
     with open_device(url) as ts:
         assert ts.kind == "totalstation"
-        ts.read(0.3)
+        ts.read_one(timeout=10.0)  # wait until the fake streams
         t0 = time.monotonic()
         recs = read_for(ts, 1.0)
         rate = len(recs) / (time.monotonic() - t0)

@@ -88,7 +88,8 @@ def test_missing_port_is_a_typed_error_with_the_fix():
 def test_record_option_taps_both_directions(tmp_path):
     path = tmp_path / "cap.phtr"
     with open_device(f"fake+vectornav://?output=YMR&rate=100&record={path}") as imu:
-        imu.read(0.3)
+        # a loaded CI machine can take well over 0.3 s to start the fake; wait for a real record
+        assert imu.read_one(timeout=10.0) is not None
     chunks = list(read_transcript(path))
     assert any(c.direction == TO_DEVICE and b"VNWRG" in c.data for c in chunks)
     assert any(c.direction == 0 and b"$VNYMR" in c.data for c in chunks)

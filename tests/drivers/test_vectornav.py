@@ -115,7 +115,7 @@ def test_binary_packet_layout_and_crc():
 def test_streams_ymr_at_200_hz(url):
     with open_device(url) as imu:
         assert imu.kind == "imu" and imu.model.startswith("VN-100")
-        imu.read(0.5)  # settle after configuration
+        imu.read_one(timeout=10.0)  # settle: wait for the first record after configuration
         t0 = time.monotonic()
         recs = read_for(imu, 1.0)
         dt = time.monotonic() - t0
