@@ -20,6 +20,7 @@ import pytest
 
 from phenorig.daemon.control import ControlClient
 from phenorig.store import SessionReader, check_store
+from phenorig.store.errors import StoreError
 
 ROOT = Path(__file__).parents[2]
 
@@ -181,10 +182,16 @@ def test_sigkill_mid_session_leaves_a_checkable_store(daemon_factory, recording)
     d = daemon_factory({"tt": "fake+zaber://?max_speed=720&max_accel=2880", "imu": "fake+vectornav://?fake_rate=200", "cam": f"realsense+file://{recording}?real_time=0"})
     d.ctl("record", kind="turntable", plant_id="K1", campaign="c", stops=60, step_deg=6, settle_s=0.05)
     path = d.wait_session()["session"]["path"]
-    deadline = time.monotonic() + 20
-    while (d.ctl("status")["session"] or {}).get("captured", 0) < 8 and time.monotonic() < deadline:
-        time.sleep(0.1)
-    time.sleep(1.5)  # several flush intervals (0.3 s): the first frames are committed even on a loaded machine
+    # kill once a reader sees >= 4 committed framesets (polling the store, not the daemon's capture
+    # count: on a loaded host the writer can lag the capture by several framesets)
+    committed, deadline = 0, time.monotonic() + 60
+    while committed < 4 and time.monotonic() < deadline:
+        time.sleep(0.2)
+        try:
+            committed = len(SessionReader(path).stream("cameras/cam"))
+        except (KeyError, StoreError):  # the store or its camera stream is not created yet
+            committed = 0
+    assert committed >= 4, "the daemon committed fewer than 4 framesets in 60 s"
     d.proc.kill()
     d.proc.wait(10)
     report = check_store(path)
@@ -192,7 +199,7 @@ def test_sigkill_mid_session_leaves_a_checkable_store(daemon_factory, recording)
     r = SessionReader(path)
     assert r.status == "open"  # never closed: readers see the committed part only
     cam = r.stream("cameras/cam")
-    assert len(cam) >= 4
+    assert len(cam) >= committed  # nothing a reader saw committed is lost by the kill
     assert np.array_equal(cam["stop_index"][:], np.arange(len(cam)))
     depth = cam["depth"][:]
     assert np.array_equal(depth[:, 0, 0], 500 + cam["frame_number"][:] - 1)  # frames are the recorded ones
