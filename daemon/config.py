@@ -238,8 +238,16 @@ class TurntableSection:
     capture_timeout_s: float = 10.0
     #: "auto": home when the turntable says it needs it; "always"; "never"
     home: str = "auto"
+    #: the plate's ChArUco board, so the analysis can calibrate the rotation axis from the views
+    #: themselves (issue 7, 3); ``charuco_squares = []`` when the plate carries none. Without it the
+    #: axis is estimated from the data, which is less exact on a rotationally symmetric pot.
+    charuco_squares: tuple[int, ...] = ()
+    charuco_square_m: float = 0.0
+    charuco_marker_m: float = 0.0
+    charuco_dictionary: str = "DICT_4X4_50"
 
     def validate(self, key: str) -> None:
+        self._validate_board(key)
         if self.stops < 1:
             _fail(f"{key}.stops", "must be >= 1")
         if self.step_deg == 0:
@@ -252,6 +260,25 @@ class TurntableSection:
             _fail(f"{key}.move_timeout_s", "timeouts must be > 0")
         if self.home not in ("auto", "always", "never"):
             _fail(f"{key}.home", f"{self.home!r}: use 'auto', 'always' or 'never'")
+
+    def _validate_board(self, key: str) -> None:
+        if not self.charuco_squares:
+            return
+        if len(self.charuco_squares) != 2 or min(self.charuco_squares) < 2:
+            _fail(f"{key}.charuco_squares", f"{list(self.charuco_squares)}: give the board's squares as [nx, ny], each >= 2")
+        if not 0 < self.charuco_marker_m < self.charuco_square_m:
+            _fail(f"{key}.charuco_marker_m", f"need 0 < charuco_marker_m < charuco_square_m (got {self.charuco_marker_m} and "
+                  f"{self.charuco_square_m}); both are side lengths in metres, e.g. 0.037 and 0.05")
+        if not re.fullmatch(r"DICT_\w+", self.charuco_dictionary):
+            _fail(f"{key}.charuco_dictionary", f"{self.charuco_dictionary!r} is not an OpenCV ArUco dictionary name, e.g. DICT_4X4_50")
+
+    def board(self) -> dict[str, Any] | None:
+        """The board in the analysis' form (``CharucoBoard.from_dict``), None without one."""
+        if not self.charuco_squares:
+            return None
+        nx, ny = self.charuco_squares
+        return {"squares_x": nx, "squares_y": ny, "square_length_m": self.charuco_square_m,
+                "marker_length_m": self.charuco_marker_m, "dictionary": self.charuco_dictionary}
 
 
 @dataclass(frozen=True)

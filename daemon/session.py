@@ -260,7 +260,7 @@ class Session:
         #: provenance the caller adds to the store's config (``phenorig demo``: the simulator spec
         #: under ``sim``); it may not shadow a daemon config section
         self.extra_config = dict(extra_config or {})
-        clash = sorted(set(self.extra_config) & {*config.to_dict(), "session_plan"})
+        clash = sorted(set(self.extra_config) & {*config.to_dict(), "session_plan", "charuco"})
         if clash:
             msg = f"extra store config key(s) {', '.join(clash)} would replace the daemon config's own; use another key"
             raise SessionError(msg, reason="bad request")
@@ -469,6 +469,9 @@ class Session:
         self.path = store_path(plan.data_root, plan.campaign, plan.plant_id)
         cfg = {**self.config.to_dict(), **self.extra_config}
         cfg["session_plan"] = asdict(plan)
+        board = self.config.turntable.board()
+        if board is not None:  # where the analysis looks for the plate's board (reconstruct/pipeline.py)
+            cfg["charuco"] = board
         status, reason = "complete", ""
         disk = DiskMonitor(plan.data_root, self.config.min_free_bytes, interval_s=self.config.daemon.disk_check_interval_s, usage=self.usage)
         self.state = "recording"

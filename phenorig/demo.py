@@ -154,7 +154,14 @@ def _write_fixture(sim: Any, path: Path, log: Log) -> int:
     return n
 
 
-def _record(spec: Any, plant_index: int, fixture: Path, stores: Path, log: Log) -> Any:
+def plate_board(plate: Any) -> dict[str, Any]:
+    """The ``[turntable]`` keys of the simulated plate's ChArUco board (sim/scene.py PlateParams),
+    as a real rig's config states its plate, so the analysis calibrates the axis from the views."""
+    return {"charuco_squares": [plate.squares, plate.squares], "charuco_square_m": plate.square_m,
+            "charuco_marker_m": plate.marker_m, "charuco_dictionary": plate.dictionary}
+
+
+def _record(spec: Any, plant_index: int, fixture: Path, stores: Path, log: Log, plate: Any) -> Any:
     """Record the fixture through the daemon's supervisor and step-and-shoot session code."""
     rig_spec = spec.rig
     pspec = spec.plants[plant_index]
@@ -163,7 +170,7 @@ def _record(spec: Any, plant_index: int, fixture: Path, stores: Path, log: Log) 
         {
             "daemon": {"data_root": str(stores), "min_free_gb": 0.5},
             "session": {"campaign": spec.session.get("campaign", "demo"), "operator": spec.session.get("operator", "")},
-            "turntable": {"stops": n, "step_deg": 360.0 / n, "settle_s": 0.0, "frames_per_stop": 1},
+            "turntable": {"stops": n, "step_deg": 360.0 / n, "settle_s": 0.0, "frames_per_stop": 1, **plate_board(plate)},
             "recorder": {"color_codec": rig_spec.color_codec},
             "devices": {
                 "turntable": "fake+zaber://?max_speed=720&max_accel=2880",
@@ -200,7 +207,7 @@ def _write_continuous_fixture(sim: Any, path: Path, log: Log) -> int:
     return n
 
 
-def continuous_config(spec: Any, fixture: Path, stores: Path) -> Config:
+def continuous_config(spec: Any, fixture: Path, stores: Path, plate: Any) -> Config:
     """The daemon config of a ``turntable-continuous`` demo session (module doc)."""
     rig = spec.rig
     speed = float(rig.rotation_deg_s)
@@ -211,7 +218,7 @@ def continuous_config(spec: Any, fixture: Path, stores: Path) -> Config:
             "session": {"campaign": spec.session.get("campaign", "demo"), "operator": spec.session.get("operator", "")},
             # a safety limit only: the session ends when the camera recording does
             "continuous": {"speed_deg_s": speed, "duration_s": round(turn_s + 20.0, 1), "turntable_poll_hz": 20.0},
-            "turntable": {"move_timeout_s": 30.0},
+            "turntable": {"move_timeout_s": 30.0, **plate_board(plate)},
             "recorder": {"color_codec": rig.color_codec},
             "devices": {
                 # the stage accelerates at 8x the speed per second: at speed in 1/8 s
@@ -222,7 +229,7 @@ def continuous_config(spec: Any, fixture: Path, stores: Path) -> Config:
     )
 
 
-def _record_continuous(spec: Any, plant_index: int, fixture: Path, stores: Path, log: Log) -> Any:
+def _record_continuous(spec: Any, plant_index: int, fixture: Path, stores: Path, log: Log, plate: Any) -> Any:
     """Record a continuous turn through the daemon's continuous session (fake Zaber + real-time recording)."""
     pspec = spec.plants[plant_index]
     req = SessionRequest(
@@ -231,7 +238,7 @@ def _record_continuous(spec: Any, plant_index: int, fixture: Path, stores: Path,
         genotype=pspec.genotype,
         notes=spec.session.get("notes", "") or "phenorig demo (simulated continuous turntable)",
     )
-    return _run_session(continuous_config(spec, fixture, stores), req, log, extra_config={"sim": spec.to_dict()})
+    return _run_session(continuous_config(spec, fixture, stores, plate), req, log, extra_config={"sim": spec.to_dict()})
 
 
 def _run_session(cfg: Config, req: SessionRequest, log: Log, extra_config: dict[str, Any] | None = None) -> Any:
@@ -527,10 +534,10 @@ def run_demo(spec_path: str | Path | None, out_dir: str | Path, *, log: Log = pr
         if continuous:
             log(f"  recording through the daemon's continuous session: turntable=fake+zaber:// turning at "
                 f"{spec.rig.rotation_deg_s:g} deg/s, d435i=realsense+file://{fixture.name}?real_time=1")
-            res = _record_continuous(spec, i, fixture, out / "stores", log)
+            res = _record_continuous(spec, i, fixture, out / "stores", log, sim.plate)
         else:
             log(f"  recording through the daemon session code: turntable=fake+zaber://, d435i=realsense+file://{fixture.name}")
-            res = _record(spec, i, fixture, out / "stores", log)
+            res = _record(spec, i, fixture, out / "stores", log, sim.plate)
         oc.timings_s["record"] = round(time.monotonic() - t0, 1)
         oc.store, oc.record_status, oc.record_reason = res.path, res.status, res.reason
         cam = res.streams.get("cameras/d435i", {})

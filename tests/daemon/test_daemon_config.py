@@ -59,6 +59,28 @@ def test_env_unknown_key_of_known_section_is_an_error():
         C.load(None, environ={"PHENORIG_DAEMON_DATA_ROT": "/x"})
 
 
+def test_plate_board_round_trips_and_reads_as_the_analysis_board():
+    from phenorig.analysis.reconstruct.axis import CharucoBoard
+
+    cfg = C.from_dict({"turntable": {"charuco_squares": [8, 8], "charuco_square_m": 0.05, "charuco_marker_m": 0.037}})
+    assert C.from_dict(cfg.to_dict()) == cfg
+    board = CharucoBoard.from_dict(cfg.turntable.board())
+    assert (board.squares_x, board.squares_y, board.marker_length_m, board.dictionary) == (8, 8, 0.037, "DICT_4X4_50")
+    assert C.Config().turntable.board() is None  # no board unless the config states one
+
+
+@pytest.mark.parametrize("turntable, key, match", [
+    ({"charuco_squares": [8], "charuco_square_m": 0.05, "charuco_marker_m": 0.037}, "turntable.charuco_squares", r"\[nx, ny\]"),
+    ({"charuco_squares": [8, 8], "charuco_square_m": 0.03, "charuco_marker_m": 0.037}, "turntable.charuco_marker_m", "got 0.037 and 0.03"),
+    ({"charuco_squares": [8, 8], "charuco_square_m": 0.05, "charuco_marker_m": 0.037, "charuco_dictionary": "4x4"},
+     "turntable.charuco_dictionary", "DICT_4X4_50"),
+])
+def test_plate_board_errors_name_the_key(turntable, key, match):
+    with pytest.raises(ConfigError, match=match) as e:
+        C.from_dict({"turntable": turntable})
+    assert e.value.key == key
+
+
 def test_missing_file_says_how_to_fix(tmp_path):
     with pytest.raises(ConfigError, match="example"):
         C.load(tmp_path / "nope.toml", environ={})

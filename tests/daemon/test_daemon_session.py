@@ -53,7 +53,9 @@ def test_store_path_layout(tmp_path):
 def test_turntable_session_end_to_end(tmp_path, opener):
     opener.add("synth+cam://d435i", "camera")
     opener.add("synth+imu://vn", "imu")
-    cfg = _config(tmp_path, {"tt": "fake+zaber://?max_speed=720&max_accel=2880&require_homing=1", "d435i": "synth+cam://d435i", "vn100": "synth+imu://vn"})
+    board = {"charuco_squares": [8, 6], "charuco_square_m": 0.05, "charuco_marker_m": 0.037, "charuco_dictionary": "DICT_4X4_50"}
+    cfg = _config(tmp_path, {"tt": "fake+zaber://?max_speed=720&max_accel=2880&require_homing=1", "d435i": "synth+cam://d435i", "vn100": "synth+imu://vn"},
+                  turntable=board)
     rig = _rig(cfg, opener)
     progress = []
     try:
@@ -66,6 +68,9 @@ def test_turntable_session_end_to_end(tmp_path, opener):
     assert r.status == "complete" and r.kind == "turntable"
     assert r.metadata["plant_id"] == "A1" and r.metadata["genotype"] == "B73"
     assert r.config["session_plan"]["stops"] == 6 and r.config["devices"]["tt"].startswith("fake+zaber")
+    # the plate's board is where the analysis looks for it (analysis/reconstruct/pipeline.py)
+    assert r.config["charuco"] == {"squares_x": 8, "squares_y": 6, "square_length_m": 0.05, "marker_length_m": 0.037,
+                                   "dictionary": "DICT_4X4_50"}
     cam = r.stream("cameras/d435i")
     assert len(cam) == 12
     assert np.array_equal(cam["stop_index"][:], np.repeat(np.arange(6), 2))
