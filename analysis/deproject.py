@@ -11,6 +11,10 @@ measured in, so turntable calibration and clouds agree.
 Invalid pixels: raw 0 (no return) and 65535 (saturated), depth outside ``depth_range_m``, points
 that project outside the colour image (when colour is required) and, optionally, "flying pixels" on
 depth edges: mixed returns whose depth lies between the two sides of a jump (:func:`flying_pixels`).
+Sensor-specific edge artefacts at leaf margins (issue 8's area and extent biases): a time-of-flight
+camera's mixed margin pixels whose ray hits the leaf are kept at the leaf's depth
+(:func:`snap_mixed_pixels`, :func:`colour_foreground`); a stereo camera's edge fattening is eroded
+along the rows (:func:`stereo_fattening`). reconstruct.pipeline picks them per camera.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ import numpy as np
 
 from phenorig.analysis.errors import CalibrationError
 
-EDGE_MODES = ("mixed", "jump")
+EDGE_MODES = ("mixed", "jump", "snap")
 MODELS = ("none", "brown_conrady", "modified_brown_conrady", "inverse_brown_conrady", "kannala_brandt4")
 
 
@@ -191,18 +195,29 @@ class DeprojectParams:
     Flying pixels (:func:`flying_pixels`): ``edge_jump_rel`` x depth is the jump to a 4-neighbour
     that makes a pixel a depth-edge pixel (None: no filter); in ``edge_mode`` "mixed" (default) an
     edge pixel is dropped only when its depth is more than ``flying_tolerance_rel`` x depth away from
-    both its nearest and its farthest 8-neighbour; "jump" drops every edge pixel (the old rule)."""
+    both its nearest and its farthest 8-neighbour; "jump" drops every edge pixel (the old rule);
+    "snap" (time of flight, :func:`snap_mixed_pixels`) gives a mixed pixel whose ray hits the
+    foreground (by the colour image, :func:`colour_foreground`; without colour: its depth lies in the
+    front half of the jump) its foreground neighbours' depth and drops the others.
+
+    ``stereo_erode_px`` (stereo cameras, :func:`stereo_fattening`): drop valid pixels within this
+    many pixels along the baseline (image rows) of an invalid pixel or of a jump to a farther
+    surface: the matching window's edge fattening. 0: off."""
 
     depth_range_m: tuple[float, float] = (0.2, 1.6)
     stride: int = 1
     edge_jump_rel: float | None = 0.03
     flying_tolerance_rel: float = 0.01
     edge_mode: str = "mixed"
+    stereo_erode_px: int = 0
     require_color: bool = True
 
     def __post_init__(self) -> None:
         if self.edge_mode not in EDGE_MODES:
             msg = f"DeprojectParams.edge_mode {self.edge_mode!r} is unknown; use one of {', '.join(EDGE_MODES)}"
+            raise ValueError(msg)
+        if self.stereo_erode_px < 0:
+            msg = f"DeprojectParams.stereo_erode_px must be >= 0, got {self.stereo_erode_px}"
             raise ValueError(msg)
 
 
@@ -249,6 +264,145 @@ def flying_pixels(z: np.ndarray, valid: np.ndarray, jump_rel: float, tolerance_r
     return edge & (z - zmin8 > tol) & (zmax8 - z > tol)
 
 
+def _extreme_neighbours(z: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets index (into _N8) of each pixel's nearest and farthest valid 8-neighbour (-1: none)."""
+    h, w = z.shape
+    near = np.pad(np.where(valid, z, np.inf), 1, mode="constant", constant_values=np.inf)
+    far = np.pad(np.where(valid, z, -np.inf), 1, mode="constant", constant_values=-np.inf)
+    stack_n = np.stack([near[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] for dy, dx in _N8])
+    stack_f = np.stack([far[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] for dy, dx in _N8])
+    i_n = np.where(np.isfinite(stack_n.min(axis=0)), stack_n.argmin(axis=0), -1)
+    i_f = np.where(np.isfinite(stack_f.max(axis=0)), stack_f.argmax(axis=0), -1)
+    return i_n, i_f
+
+
+def snap_mixed_pixels(
+    z: np.ndarray, valid: np.ndarray, jump_rel: float, tolerance_rel: float = 0.01, foreground: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(drop mask, depth with the foreground's mixed pixels snapped) for a time-of-flight depth image.
+
+    A ToF pixel straddling a depth edge integrates both returns and reports a depth in between
+    (:func:`flying_pixels`). When its centre is on the foreground (a leaf), it is a real leaf-margin
+    sample with a corrupted depth: mode "mixed" drops it, and with it the outermost pixel of every
+    leaf margin in every view where it is mixed. On fused Kinect v2 turntable clouds of maize the band
+    within ~1.5 pixels (3 mm at 0.8 m) of each margin then held 55-65 % of the interior's point
+    density, which took ~10 % off the (variance-based) leaf widths and areas (seed 000 §4: "loss of
+    pixels at the edge of leaves"). Here a mixed pixel that belongs to the foreground keeps its ray and
+    takes the foreground's depth (the mean of its valid 8-neighbours within ``tolerance_rel`` x z of
+    the nearest one); the others are dropped as in mode "mixed".
+
+    ``foreground`` says which mixed pixels are the foreground's (:func:`colour_foreground`: from the
+    colour camera, which resolves the edge 3x finer); without it, those whose depth lies in the front
+    half of the jump (a phase mix weighted by the covered footprint and by the nearer surface's
+    stronger return puts a mostly-foreground pixel there)."""
+    mixed = flying_pixels(z, valid, jump_rel, tolerance_rel, "mixed")
+    zmin8, zmax8 = _neighbours(z, valid, _N8)
+    front = mixed & ((z - zmin8 < zmax8 - z) if foreground is None else foreground)
+    h, w = z.shape
+    pad = np.pad(np.where(valid, z, np.nan), 1, mode="constant", constant_values=np.nan)
+    tol = tolerance_rel * np.where(np.isfinite(zmin8), zmin8, 0.0)
+    acc = np.zeros(z.shape)
+    cnt = np.zeros(z.shape)
+    for dy, dx in _N8:
+        zn = pad[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
+        near = np.isfinite(zn) & (np.abs(np.where(np.isfinite(zn), zn, 0.0) - zmin8) <= tol)
+        acc += np.where(near, zn, 0.0)
+        cnt += near
+    fg = np.where(cnt > 0, acc / np.maximum(cnt, 1), zmin8)
+    out = np.where(front, fg, z)
+    return mixed & ~front, out
+
+
+def colour_foreground(
+    z: np.ndarray, valid: np.ndarray, mixed: np.ndarray, cam: CameraModel, color: np.ndarray, stride: int = 1
+) -> np.ndarray:
+    """Which mixed pixels' rays hit the foreground, judged by the colour camera.
+
+    The mixed pixel's ray is put at its nearest 8-neighbour's depth and that point projected into the
+    colour image (seed 003 eq. 2, 4): if the ray hits the foreground there, the colour camera sees
+    the foreground's colour at that point; if it passes beside the edge, the colour camera looks
+    through the empty point at the background. A pixel is the foreground's when that colour is
+    nearer (RGB distance) to the colour of its nearest neighbour's point than to its farthest
+    neighbour's. Where a point falls outside the colour image the front-half depth rule decides
+    (as in :func:`snap_mixed_pixels` without colour)."""
+    zmin8, zmax8 = _neighbours(z, valid, _N8)
+    out = mixed & (z - zmin8 < zmax8 - z)
+    iy, ix = np.nonzero(mixed)
+    if len(iy) == 0:
+        return out
+    i_n, i_f = _extreme_neighbours(z, valid)
+    kn, kf = i_n[iy, ix], i_f[iy, ix]
+    ok = (kn >= 0) & (kf >= 0)
+    iy, ix, kn, kf = iy[ok], ix[ok], kn[ok], kf[ok]
+    off = np.array(_N8)
+    rx, ry = _ray_map(cam.depth, stride)
+    R, t = cam.depth_to_color[:3, :3], cam.depth_to_color[:3, 3]
+    h, w = color.shape[:2]
+
+    def colour_at(yy: np.ndarray, xx: np.ndarray, zz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p = np.stack([rx[yy, xx] * zz, ry[yy, xx] * zz, zz], axis=1) @ R.T + t
+        u, v = project(cam.color, p)
+        u, v = np.rint(u), np.rint(v)
+        inside = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        c = np.zeros((len(zz), 3))
+        c[inside] = color[v[inside].astype(np.int64), u[inside].astype(np.int64), :3]
+        return c, inside
+
+    ny, nx = iy + off[kn, 0], ix + off[kn, 1]
+    fy, fx = iy + off[kf, 0], ix + off[kf, 1]
+    c_s, in_s = colour_at(iy, ix, z[ny, nx])
+    c_f, in_f = colour_at(ny, nx, z[ny, nx])
+    c_b, in_b = colour_at(fy, fx, z[fy, fx])
+    seen = in_s & in_f & in_b
+    fg = np.linalg.norm(c_s - c_f, axis=1) < np.linalg.norm(c_s - c_b, axis=1)
+    out[iy[seen], ix[seen]] = fg[seen]
+    return out
+
+
+def stereo_fattening(z: np.ndarray, valid: np.ndarray, erode_px: int, jump_rel: float, gap_px: int = 4, side: int = 1) -> np.ndarray:
+    """Mask of edge-fattened pixels of a stereo depth image (rows = the epipolar lines).
+
+    Block matching aggregates its cost over a window: next to a depth edge the window still sees the
+    foreground's texture, so pixels of the background up to about half a window from the edge match
+    the foreground's disparity ("edge fattening", Scharstein & Szeliski 2002 §5.3; the simulator's
+    D435i model spreads the foreground 2 px along the rows and invalidates the jump it leaves, a net
+    1 px). Fattening runs along the baseline: a fattened pixel is the foreground's depth placed on a
+    background pixel's ray, i.e. a sample 1 px beyond a leaf margin in every view, consistent
+    from view to view (it lies in the leaf's plane), so the fused cloud's outlier filters
+    keep it; on 640x480 D435i turntable clouds (1.9 mm per pixel at 0.75 m) it widened the convex
+    hull of maize by ~10 %.
+
+    Only one side of a foreground shows it: depth lives in the left imager's frame and the right
+    imager sits at +x (librealsense D4xx), so the background just left of a foreground edge is hidden
+    from the right imager (the occlusion "shadow", an invalid band several pixels wide: f B (1/z_f -
+    1/z_b) = 6 px for a leaf at 0.75 m over soil at 1 m, 640x480) and the fattening there falls into
+    it; the leaf's own left margin borders that band and must stay. Eroding both sides took the true
+    left margins off (the band within 2 mm of the margins kept 55-70 % of the interior's density).
+    So we drop every valid pixel within ``erode_px`` pixels towards ``side`` (+1: +u, the right
+    edges) of a pixel farther by more than ``jump_rel`` x z, or of an invalid run (the jump's
+    unmatched band) whose far side, within ``gap_px`` more pixels, is farther. A pixel beside a hole
+    inside one surface (a dropout: the next valid pixel is at the same depth), beside an invalid run
+    with no farther surface behind it, and the background beside an edge are kept."""
+    h, w = z.shape
+    reach = erode_px + gap_px
+    zp = np.pad(np.where(valid, z, np.nan), ((0, 0), (reach, reach)), mode="edge")  # the image border is no edge
+    fat = np.zeros(z.shape, dtype=bool)
+    active = valid.copy()  # still scanning towards ``side``
+    gap = np.zeros(z.shape, dtype=bool)  # an invalid run starts within erode_px
+    for o in range(1, reach + 1):
+        zn = zp[:, reach + side * o : reach + side * o + w]
+        vn = np.isfinite(zn)
+        far = vn & (np.where(vn, zn, 0.0) - z > jump_rel * z)
+        if o <= erode_px:
+            fat |= active & far
+            active &= ~far & ~(gap & vn)  # stop at a jump, or at the far side of a hole inside one surface
+            gap |= active & ~vn
+        else:
+            fat |= active & gap & far
+            active &= ~vn
+    return valid & fat
+
+
 @dataclass
 class Deprojected:
     """Points (N, 3) in the colour camera frame, colours (N, 3) in [0, 1] or None, and counts."""
@@ -274,9 +428,23 @@ def deproject(
     in_range = valid & (z >= params.depth_range_m[0]) & (z <= params.depth_range_m[1])
     n_range = int(valid.sum() - in_range.sum())
     ok = in_range
-    n_edge = 0
+    n_edge = n_snapped = n_fat = 0
+    if params.stereo_erode_px > 0:
+        fat = ok & stereo_fattening(z, valid, params.stereo_erode_px, params.edge_jump_rel if params.edge_jump_rel is not None else 0.03)
+        n_fat = int(fat.sum())
+        ok = ok & ~fat
     if params.edge_jump_rel is not None:
-        edge = ok & flying_pixels(z, valid, params.edge_jump_rel, params.flying_tolerance_rel, params.edge_mode)
+        if params.edge_mode == "snap":
+            fgm = None
+            if color is not None:
+                mixed = flying_pixels(z, valid, params.edge_jump_rel, params.flying_tolerance_rel, "mixed")
+                fgm = colour_foreground(z, valid, mixed, cam, color, s)
+            drop, zs = snap_mixed_pixels(z, valid, params.edge_jump_rel, params.flying_tolerance_rel, fgm)
+            n_snapped = int((ok & (zs != z)).sum())
+            z = zs
+            edge = ok & drop
+        else:
+            edge = ok & flying_pixels(z, valid, params.edge_jump_rel, params.flying_tolerance_rel, params.edge_mode)
         n_edge = int(edge.sum())
         ok = ok & ~edge
     rx, ry = _ray_map(cam.depth, s)
@@ -302,6 +470,8 @@ def deproject(
         "no_depth": n_nodepth,
         "out_of_range": n_range,
         "edge": n_edge,
+        "edge_snapped": n_snapped,
+        "stereo_fattening": n_fat,
         "outside_color": n_outside,
         "points": int(len(pts)),
     }

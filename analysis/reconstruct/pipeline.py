@@ -73,7 +73,13 @@ class ReconstructParams:
     depth_range_m: tuple[float, float] = (0.2, 1.6)
     edge_jump_rel: float | None = 0.03
     flying_tolerance_rel: float = 0.01  # deproject.flying_pixels: mixed returns only, thin structures kept
-    edge_mode: str = "mixed"  # "jump": drop every depth-edge pixel (the old rule; loses Kinect petioles)
+    # "auto": "snap" on time-of-flight cameras (Kinect v2: mixed margin pixels keep their ray,
+    # deproject.snap_mixed_pixels), "mixed" otherwise; "jump": drop every depth-edge pixel (the old
+    # rule; loses Kinect petioles)
+    edge_mode: str = "auto"
+    # edge fattening of stereo depth (deproject.stereo_fattening); None: from the camera, 1 px for
+    # the D4xx stereo cameras (sensor_kind), 0 for time of flight
+    stereo_erode_px: int | None = None
     view_voxel_m: float = 0.0015
     registration: RegistrationParams = RegistrationParams()
     refine: bool = True
@@ -104,8 +110,8 @@ class ReconstructParams:
         if self.min_views < 2:
             msg = f"min_views must be >= 2, got {self.min_views}"
             raise ValueError(msg)
-        if self.edge_mode not in EDGE_MODES:
-            msg = f"edge_mode {self.edge_mode!r} is not one of {', '.join(EDGE_MODES)}"
+        if self.edge_mode not in (*EDGE_MODES, "auto"):
+            msg = f"edge_mode {self.edge_mode!r} is not one of auto, {', '.join(EDGE_MODES)}"
             raise ValueError(msg)
 
     def to_dict(self) -> dict[str, Any]:
@@ -187,9 +193,37 @@ def effective_stride(params: ReconstructParams, sess: Session) -> int:
     return int(params.stride) if params.stride is not None else auto_stride(sess.model.depth.fx, params.stride_spacing_m)
 
 
+#: net edge fattening (pixels along the rows, on the edges facing away from the occlusion shadow)
+#: of each camera family's depth, see deproject.stereo_fattening. D4xx: the matching window spreads
+#: the foreground about half a window past a depth edge and the jump it leaves is invalidated, a
+#: net pixel (the simulator's D435i model: 2 px spread, 1 px invalid band). It is a pixel count, so
+#: it holds at every resolution; a real unit's preset (window size) can change it: check it on a
+#: recording of a plate edge (ReconstructParams.stereo_erode_px overrides it)
+STEREO_FATTENING_PX = {"stereo": 1, "tof": 0, "unknown": 0}
+
+
+def sensor_kind(sess: Session) -> str:
+    """"stereo" (RealSense D4xx), "tof" (Kinect v2 / Azure Kinect) or "unknown", from the stored
+    DeviceInfo model name, else the camera stream's name."""
+    model = str((sess.info.get("camera_info") or {}).get("model", "")).lower() + " " + str(sess.camera).lower()
+    if "kinect" in model or "tof" in model:
+        return "tof"
+    if "realsense" in model or "d4" in model:
+        return "stereo"
+    return "unknown"
+
+
+def deproject_params(params: ReconstructParams, sess: Session) -> DeprojectParams:
+    """The per-view deprojection parameters, with the sensor-dependent edge handling resolved."""
+    kind = sensor_kind(sess)
+    mode = params.edge_mode if params.edge_mode != "auto" else ("snap" if kind == "tof" else "mixed")
+    erode = params.stereo_erode_px if params.stereo_erode_px is not None else STEREO_FATTENING_PX[kind]
+    return DeprojectParams(depth_range_m=params.depth_range_m, stride=effective_stride(params, sess), edge_jump_rel=params.edge_jump_rel,
+                           flying_tolerance_rel=params.flying_tolerance_rel, edge_mode=mode, stereo_erode_px=int(erode))
+
+
 def _read_views(sess: Session, ks: list[int], params: ReconstructParams, timer: _Timer) -> tuple[list[o3d.geometry.PointCloud], list[dict[str, Any]]]:
-    dp = DeprojectParams(depth_range_m=params.depth_range_m, stride=effective_stride(params, sess), edge_jump_rel=params.edge_jump_rel,
-                         flying_tolerance_rel=params.flying_tolerance_rel, edge_mode=params.edge_mode)
+    dp = deproject_params(params, sess)
     clouds, infos = [], []
     for k in ks:
         v = sess.view(k)
@@ -578,6 +612,8 @@ def _reconstruct_session(store_path: str | Path, params: ReconstructParams) -> R
         "params": params.to_dict(),
     }
     report["stride"] = effective_stride(params, sess)
+    dp = deproject_params(params, sess)
+    report["deproject"] = {"sensor_kind": sensor_kind(sess), "edge_mode": dp.edge_mode, "stereo_erode_px": dp.stereo_erode_px}
     turntable = sess.angles_deg is not None
     report["rig"] = "turntable" if turntable else "platform"
     if "continuous" in sess.info:

@@ -62,10 +62,11 @@ class LeafParams:
     petiole_width_window: int = 5
     mls: MLSParams = field(default_factory=MLSParams)  # area="mls"
     # Known outward bias of each blade margin in the cloud, taken off widths, outlines and areas.
-    # 0 for a generic cloud. A stereo camera's matching window drags foreground depth over the
-    # background ("edge fattening"): on fused D435i turntable clouds (640x480, 0.8 m) maize widths
-    # read +4 % (~1.3 mm) and the hull +12 %; the camera's pipeline knows its pixel footprint
-    # (fattening px x z / fx) and can set this. Measured, not guessed, by bench/accuracy.py --mode clouds.
+    # 0 for a generic cloud, and 0 for clouds from reconstruct_session: the sensors' margin artefacts
+    # are removed per view there, where they arise (deproject.stereo_fattening: a D435i's edge
+    # fattening, which had maize widths +4 % and the hull +12 %; deproject.snap_mixed_pixels: a
+    # Kinect v2's mixed margin pixels, whose loss had widths -10 %). Left for clouds from elsewhere
+    # with a measured bias (bench/accuracy.py --mode clouds --margin-offset-mm).
     margin_offset_m: float = 0.0
 
 
