@@ -9,6 +9,8 @@ always) separate Euclidean clusters. So the default ``method="stem_cylinder"``:
 2. the stem is tracked upward slab by slab as a ring around the axis found at its foot: leaves only
    ever lie outside the stem, so the innermost points of every azimuth sector are stem surface; it
    ends where the ring is seen in too few sectors or grows (a whorl of leaves, not a tapering stem)
+   and is not seen again within ``max_gap_m`` above (a leaf base wrapping the stem at a node hides
+   it over 2-3 cm; the simulator's stem, like a real one, goes on to the apex above the last node)
    — sugar beet has a ``crown`` instead: the dome of the beet top at the rosette centre;
 3. points on the stem surface (within ``surface_tolerance_m``) or inside it are stem;
 4. the rest, beyond a small margin around the stem shell, is clustered (Euclidean, seed 001 / seed
@@ -73,7 +75,8 @@ class OrganParams:
     foot_height_m: float = 0.006  # slab above the soil where the stem foot is found
     surface_tolerance_m: float = 0.0018  # |distance to axis - radius| below this is stem surface
     coverage: float = 0.55  # fraction of 16 azimuth sectors the stem ring must be seen in
-    max_gap_slabs: int = 2
+    max_gap_slabs: int = 2  # the stem ends after this many slabs without a ring ...
+    max_gap_m: float = 0.032  # ... unless a ring is seen again within this height: a node's leaf base hides the stem
     cluster_radius_m: float = 0.0035  # Euclidean clustering of the leaf points
     min_leaf_points: int = 40  # on the voxel grid
     min_leaf_extent_m: float = 0.015
@@ -219,7 +222,7 @@ def track_stem(points: np.ndarray, params: OrganParams) -> Stem:
             gap = 0
         else:
             gap += 1
-            if gap > params.max_gap_slabs:
+            if gap > max(params.max_gap_slabs, int(round(params.max_gap_m / params.slab_m))):
                 break
         zb += params.slab_m
     sl = np.array(slabs) if slabs else np.array([[lo, centre[0], centre[1], r0]])

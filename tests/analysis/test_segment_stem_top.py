@@ -1,0 +1,39 @@
+"""Stem tracking through a node whose leaf base hides the stem (analysis.segment.organs.track_stem)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from phenorig.analysis.segment.organs import OrganParams, track_stem
+
+
+def cylinder(r: float, z0: float, z1: float, n: int, rng: np.random.Generator, noise: float = 0.0005) -> np.ndarray:
+    a = rng.uniform(0, 2 * np.pi, n)
+    z = rng.uniform(z0, z1, n)
+    rr = r + rng.normal(0, noise, n)
+    return np.c_[rr * np.cos(a), rr * np.sin(a), z]
+
+
+def test_stem_is_followed_above_a_sheath_that_hides_it() -> None:
+    # stem r = 8 mm up to 25 cm; from 15 to 17.5 cm a leaf base wraps it (a sleeve of r = 14 mm, the
+    # stem itself not seen there): the ring "grows" over 6 slabs, then the stem is seen again
+    rng = np.random.default_rng(0)
+    stem_lo = cylinder(0.008, 0.0, 0.15, 30_000, rng)
+    sleeve = cylinder(0.014, 0.15, 0.175, 6_000, rng)
+    stem_hi = cylinder(0.0075, 0.175, 0.25, 15_000, rng)
+    st = track_stem(np.vstack([stem_lo, sleeve, stem_hi]), OrganParams(species="maize"))
+    assert st.top_z > 0.24
+    assert abs(st.radius_m - 0.008) < 0.0015
+    # the slabs resume on the stem above the sleeve, not on the sleeve
+    hi = st.slabs[st.slabs[:, 0] > 0.18]
+    assert len(hi) > 5 and np.all(hi[:, 3] < 0.0095)
+
+
+def test_stem_ends_where_no_ring_is_seen_again() -> None:
+    # the same stem ending at 15 cm under a wide whorl (r = 25 mm) with nothing stem-like above
+    rng = np.random.default_rng(1)
+    stem = cylinder(0.008, 0.0, 0.15, 30_000, rng)
+    whorl = cylinder(0.025, 0.15, 0.22, 10_000, rng)
+    st = track_stem(np.vstack([stem, whorl]), OrganParams(species="maize"))
+    assert 0.14 <= st.top_z <= 0.16
+
