@@ -7,9 +7,31 @@ the plate turns; there are no stops. Each frame's plate angle comes from:
 - the camera stream's ``angle_deg`` extra field, when every value is finite (a per-frame reading,
   as the simulator writes it), else
 - the ``turntable`` stream (the daemon polls the position at ``continuous.turntable_poll_hz``,
-  10 Hz by default; daemon/session.py ``_run_continuous``), linearly interpolated at each frame's
-  time, unwrapped at 360 deg. Frames outside the stream's time span or inside a gap longer than
-  ``max_gap_s`` get no angle: they are counted and left out, never extrapolated.
+  10 Hz by default; daemon/session.py ``_run_continuous``), unwrapped at 360 deg and read at each
+  frame's time from a robust local straight-line fit of the samples within ``track_window_s``
+  (below). Frames outside the stream's time span or inside a gap longer than ``max_gap_s`` get no
+  angle: they are counted and left out, never extrapolated.
+
+Turntable sample times: a position sample's ``t_host_ns`` is the arrival of the controller's reply
+(drivers/zaber.py stamps the parsed line), not the instant the controller read its encoder. The
+delay is a serial round trip plus the daemon's scheduling on a busy host, so it is mostly constant
+and sometimes tens of ms long. Measured on a demo session (20 Hz polls, 40 deg/s, 2 shared cores):
+sample residuals about a straight line have 0.06 deg typical scatter and every ~13th sample lies
+0.4 deg behind it (an ~11 ms late stamp). Interpolating linearly between two neighbouring samples
+passes such a late stamp straight into the frames around it (0.4 deg is 1 mm at 15 cm from the
+axis, and it differs view to view). The plate turns at a commanded constant speed while frames are
+taken (the session waits until it is at speed), so per frame the samples within ``track_window_s``
+are fitted by a straight line (Theil-Sen to start: a late stamp at a window's edge has the leverage
+to tilt a least-squares start), samples more than ``track_reject_sigma`` robust standard deviations
+(1.4826 MAD, floored at ``track_sigma_floor_deg``) off it are dropped and the line is refitted by
+least squares: the occasional late stamp is rejected and the scatter averages down over ~20
+samples. (On the demo session the frames' angle errors went from up to 0.44 deg to under 0.1 deg,
+on one recorded under heavier load, stamps up to 206 ms late, from 2.2 deg to 0.23 deg.) A
+constant delay is left in: it turns the whole cloud and costs nothing. Where the window holds fewer than
+``track_min_samples`` samples (slow polling, a short session) the neighbours are interpolated as
+before. Only samples within the frames' time span are fitted: the session spins the plate up
+before the first frame and stops it after the last, and a line through those ramps would bend the
+first and last views (measured: 0.18 deg on the last frame of the demo session).
 
 Frame times: a camera frame's ``t_host_ns`` is its arrival on the host (USB transfer and queueing:
 tens of ms, jittery). When the stream carries the recorder's device->host clock fit (``clock_fit``
@@ -51,6 +73,11 @@ class ContinuousParams:
     min_rotation_deg: a continuous session whose plate turned less than this during the frames is
         not a turntable recording (the daemon polls a turntable on a moving platform too).
     use_clock_fit: time camera frames by their device clock and the stored fit (module doc).
+    track_window_s: half width of the window of turntable samples fitted by a line per frame (module
+        doc, "Turntable sample times"); 0: plain linear interpolation between the neighbours.
+    track_min_samples: fewer samples in the window: interpolate the neighbours instead.
+    track_reject_sigma, track_sigma_floor_deg: samples further off the line than this many robust
+        standard deviations (floored: 0.01 deg, ~50x a Zaber microstep) are not used.
     """
 
     views: int = 36
@@ -59,8 +86,16 @@ class ContinuousParams:
     max_speed_deg_s: float | None = None
     min_rotation_deg: float = 20.0
     use_clock_fit: bool = True
+    track_window_s: float = 0.5
+    track_min_samples: int = 5
+    track_reject_sigma: float = 3.0
+    track_sigma_floor_deg: float = 0.01
 
     def __post_init__(self) -> None:
+        if self.track_window_s < 0 or self.track_min_samples < 2:
+            msg = (f"track_window_s must be >= 0 (got {self.track_window_s}) and track_min_samples >= 2 "
+                   f"(got {self.track_min_samples})")
+            raise ValueError(msg)
         if self.angle_source not in ANGLE_SOURCES:
             msg = f"angle_source {self.angle_source!r} is not one of {', '.join(ANGLE_SOURCES)}"
             raise ValueError(msg)
@@ -141,6 +176,59 @@ def interpolate_angles(frame_t: np.ndarray, track_t: np.ndarray, track_a: np.nda
     return ang, spd
 
 
+def fit_track(frame_t: np.ndarray, track_t: np.ndarray, track_a: np.ndarray, ang: np.ndarray, spd: np.ndarray,
+              params: ContinuousParams) -> tuple[np.ndarray, np.ndarray, int]:
+    """Replace the interpolated (angle, speed) of the frames that have one by a robust local line fit
+    of the track samples within ``params.track_window_s`` (module doc, "Turntable sample times").
+    Frames without an angle (outside the track, in a gap) stay without one. Returns (angle, speed,
+    number of samples rejected as off the line, counted once per sample)."""
+    ang, spd = ang.copy(), spd.copy()
+    w = int(params.track_window_s * 1e9)
+    if w <= 0 or len(track_t) < params.track_min_samples:
+        return ang, spd, 0
+    ft = np.asarray(frame_t, np.int64)
+    has = np.isfinite(ang)
+    if not has.any():
+        return ang, spd, 0
+    # only samples taken while frames were: the session spins the plate up before the first frame
+    # and stops it after the last, and a line through the ramps would bend the end views
+    t_first, t_last = int(ft[has].min()), int(ft[has].max())
+    lo = np.searchsorted(track_t, np.maximum(ft - w, t_first), side="left")
+    hi = np.searchsorted(track_t, np.minimum(ft + w, t_last), side="right")
+    rejected = np.zeros(len(track_t), bool)
+    for i in np.flatnonzero(has):
+        a0, a1 = int(lo[i]), int(hi[i])
+        if a1 - a0 < params.track_min_samples:
+            continue
+        x = (track_t[a0:a1] - ft[i]).astype(np.float64) * 1e-9  # s, relative to the frame
+        y = track_a[a0:a1]
+        if np.ptp(x) <= 0:
+            continue
+        # start from the Theil-Sen line (median of the pairwise slopes): a late stamp at the window's
+        # edge has the leverage to tilt a least-squares start enough to hide itself
+        ii, jj = np.triu_indices(len(x), 1)
+        dx = x[jj] - x[ii]
+        good = dx > 0
+        slope = float(np.median((y[jj] - y[ii])[good] / dx[good]))
+        icpt = float(np.median(y - slope * x))
+        keep = np.ones(len(x), bool)
+        for _ in range(4):
+            r = y - (icpt + slope * x)
+            sigma = max(1.4826 * float(np.median(np.abs(r[keep] - np.median(r[keep])))), params.track_sigma_floor_deg)
+            new = np.abs(r) <= params.track_reject_sigma * sigma
+            if np.array_equal(new, keep) or new.sum() < params.track_min_samples or np.ptp(x[new]) <= 0:
+                keep = new
+                break
+            keep = new
+            slope, icpt = np.polyfit(x[keep], y[keep], 1)
+        if keep.sum() < params.track_min_samples or np.ptp(x[keep]) <= 0:
+            continue  # the window is mostly outliers: keep the interpolation
+        slope, icpt = np.polyfit(x[keep], y[keep], 1)
+        ang[i], spd[i] = icpt, slope
+        rejected[a0:a1] |= ~keep
+    return ang, spd, int(rejected.sum())
+
+
 def frame_angles(reader: Any, cam_stream: Any, params: ContinuousParams = ContinuousParams()) -> FrameAngles | None:
     """Every camera frame's time, angle and speed (module doc); None when the session has no
     angle source at all (no complete ``angle_deg`` extra and no turntable stream)."""
@@ -164,6 +252,7 @@ def frame_angles(reader: Any, cam_stream: Any, params: ContinuousParams = Contin
         return None
     tt_t, tt_a, tt_src = track
     ang, spd = interpolate_angles(ft, tt_t, tt_a, int(params.max_gap_s * 1e9))
+    ang, spd, n_rejected = fit_track(ft, tt_t, tt_a, ang, spd, params)
     info = {
         "frames": len(ft),
         "turntable_samples": len(tt_t),
@@ -172,6 +261,8 @@ def frame_angles(reader: Any, cam_stream: Any, params: ContinuousParams = Contin
         "turntable_time_source": tt_src,
         "turntable_rotation_deg": round(float(tt_a.max() - tt_a.min()), 3),
         "frames_without_angle": int((~np.isfinite(ang)).sum()),
+        "track_window_s": params.track_window_s,
+        "turntable_samples_off_the_line": n_rejected,
     }
     return FrameAngles(ft, ang, spd, "turntable", tsrc, info)
 

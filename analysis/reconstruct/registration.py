@@ -60,6 +60,14 @@ class RegistrationParams:
     points, carried once round the loop, move by more than ``max_loop_residual_m`` RMS the prior is
     kept. (Kinect v2 sugar beet / maize: 2-3 of 36 edges 10-20 mm off passed the fraction test, and
     the pose graph spread their sum over the turn, up to 6 deg of drift: leaves appeared twice.)
+
+    A single disagreeing edge on a closed turn is never a slip or a bump (those disagree on two
+    edges, above) and has nothing to cancel against: the prior is kept. The residual bound alone let
+    such an edge through when it was barely over ``agree_m``, since its residual is then about its own
+    deviation (an edge of a simulated continuous D435i session, 8.04 mm from the prior where the
+    prior was right to 0.3 deg: the graph made it a 5.8 deg jump at that view, spread back over the
+    other 35 views, up to 4 mm RMS view error instead of under 1 mm). The price: a slip whose other
+    edge failed the gates is not corrected (its prior pose is kept, as without registration).
     """
 
     voxel_size: float = 0.004
@@ -284,6 +292,11 @@ def register_views(
     if sum(not e.agrees for e in ok) > params.max_disagree_fraction * len(ok):
         return [np.asarray(p) for p in init_poses], edges  # ICP disagrees everywhere: it, not the prior, fails
     if closed and params.loop_closure and len(clouds) > 2:
+        disagree = [e for e in ok if not e.agrees]
+        if len(disagree) == 1:
+            disagree[0].reason = ("the only edge of the closed turn that disagrees with the prior (a slipped stop or a "
+                                  "bumped pot disagrees on two): ICP noise, prior kept")
+            return [np.asarray(p) for p in init_poses], edges
         resid = loop_residual(edges, init_poses, np.asarray(clouds[0].points))
         if resid > params.max_loop_residual_m:
             for e in edges:
