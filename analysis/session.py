@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from phenorig.analysis.errors import AnalysisError
-from phenorig.analysis.segment.row import RowParams, split_row
+from phenorig.analysis.segment.row import RowParams, apply_unobservable, nadir_unobservable, split_row, top_down_view
 from phenorig.analysis.traits.plant import PlantParams, PlantTraits, measure_plant
 from phenorig.analysis.traits.table import write_tables
 from phenorig.store import SessionReader
@@ -145,11 +145,15 @@ def analyze_session(store_path: str | Path, out_dir: str | Path, params: Analyze
             write_tables(out, [], {"store": str(store_path), "status": res.status})
             return res
         res.problems.extend(split.problems)
+        # seed 003's nadir mount sees the lower stem of few plants: say so instead of "no stem found"
+        nadir = top_down_view(rec.view_poses)
         positions = [p.position_m for p in split.plants]
         for i, rp in enumerate(split.plants):
             spacing = _local_spacing(positions, i)
             pp = replace(params.plant, species=species.get(rp.plant_id, species["*"]), ground_area_m2=spacing * params.inter_row_m)
             pt = measure_plant(points[rp.mask], pp, plant_id=rp.plant_id, session_id=res.session_id)
+            if nadir:
+                apply_unobservable(pt, nadir_unobservable(points[rp.mask], rp.foot_xy))
             pt.position_m = rp.position_m
             pt.provenance["position_m"] = {"method": split.method, "source": "seed 003 §2.3 (density clustering + bbox merge)" if split.method == "density_bbox" else "stem feet + geodesic assignment"}
             plants.append(pt)
@@ -165,7 +169,7 @@ def analyze_session(store_path: str | Path, out_dir: str | Path, params: Analyze
         "store": str(store_path),
         "session_id": res.session_id,
         "kind": res.kind,
-        "reconstruction": {k: rec.report.get(k) for k in ("rig", "camera", "plant_points", "soil_plane", "total_s")},
+        "reconstruction": {k: rec.report.get(k) for k in ("rig", "camera", "deproject", "plant_points", "soil_plane", "total_s")},
         "problems": res.problems,
     }
     out.mkdir(parents=True, exist_ok=True)

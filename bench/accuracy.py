@@ -7,7 +7,8 @@ Two modes:
   analysed by ``phenorig.analysis.session.analyze_session`` (reconstruction + segmentation + traits)
   and compared with the ``truth.json`` written next to the store. Slow: ~2-3 min per session here.
 * ``--mode clouds``: re-measures the fused clouds (``organs.ply``) that an earlier ``--mode stores``
-  run left in ``--work``, against the same truth: segmentation + traits only, for fast iteration on
+  run left in ``--work``, against the same truth (rows are split into plants again first):
+  segmentation + traits only, for fast iteration on
   the trait estimators (``--leaf-area strip|poisson|mls`` picks the leaf area method).
 * ``--mode mesh``: the same plants, but the cloud is sampled directly from the plant mesh with
   Gaussian noise of the fused cloud's size (``--noise-mm``); isolates segmentation + traits from
@@ -15,7 +16,12 @@ Two modes:
 
 Cases (defaults = the issue's minimum): ``--maize 20`` plants of 3-10 leaves and ``--beets 5`` sugar
 beets, each on the turntable with the D435i and with the Kinect v2, and a row of ``--row 10`` maize
-plants (D435i, seed 003's top-down platform). noise_scale 1.
+seedlings of 3-5 leaves at 0.13 m (D435i 1.1 m above the ground looking down, 0.3 m/s: seed 003's
+platform over the seedling rows both row papers measured — seed 003 drove over potted seedlings
+and says its top-down method "is mainly applicable to crop seedlings" (§4), seed 004 §2.2 over V1-V4
+maize at 0.13 m). ``--row-overlap 10`` adds the older, harder row of 3-8 leaf maize at the same
+0.13 m (canopies up to 0.56 m wide, neighbours' leaves crossing over each other), reported
+separately as ``row-overlap/...``: a stress case beyond both papers' conditions. noise_scale 1.
 
 Per trait: n, R^2, RMSE, MAPE, our MAPE beside the best seed figure and the issue's goal; leaf
 count: exact-match rate. Leaves are matched to the truth leaves by tip position (Hungarian), so a
@@ -59,16 +65,19 @@ GOALS: dict[str, tuple[float | None, float | None, str]] = {
 SEED_MAPE = {"height_m": 4.93, "length_m": 4.32, "max_width_m": 4.06, "area_m2": 10.51, "total_leaf_area_m2": 7.8}
 
 
-def cases(n_maize: int, n_beets: int, n_row: int, sensors: tuple[str, ...]) -> list[dict[str, Any]]:
-    """The benchmark plan: turntable plants across growth stages per sensor, plus one row."""
+def cases(n_maize: int, n_beets: int, n_row: int, sensors: tuple[str, ...], n_row_overlap: int = 0) -> list[dict[str, Any]]:
+    """The benchmark plan: turntable plants across growth stages per sensor, plus the rows (module doc)."""
     out = []
     for sensor in sensors:
         for i in range(n_maize):
             out.append({"rig": "turntable", "sensor": sensor, "species": "maize", "leaves": 3 + i % 8, "seed": 100 + i})
         for i in range(n_beets):
             out.append({"rig": "turntable", "sensor": sensor, "species": "sugar_beet", "leaves": 6 + 2 * i, "seed": 200 + i})
-    if n_row:
-        out.append({"rig": "row", "sensor": "d435i", "species": "maize", "leaves": [3 + i % 6 for i in range(n_row)], "seed": 300})
+    if n_row:  # seedlings (seed 003 §4, seed 004 §2.2 V1-V4): 3-5 leaves
+        out.append({"rig": "row", "sensor": "d435i", "species": "maize", "leaves": [3 + i % 3 for i in range(n_row)], "seed": 301})
+    if n_row_overlap:  # 3-8 leaves at the same spacing: interpenetrating canopies
+        out.append({"rig": "row", "sensor": "d435i", "species": "maize", "leaves": [3 + i % 6 for i in range(n_row_overlap)], "seed": 300,
+                    "group": "row-overlap"})
     return out
 
 
@@ -142,7 +151,8 @@ def _run_case_clouds(case: dict[str, Any], work: str, leaf_area: str | None, mar
     t0 = time.perf_counter()
     for ply in sorted((Path(work) / "out" / tag).glob("*/organs.ply")):
         if case["rig"] == "row":
-            continue  # rows need the row split; use --mode stores
+            rows.extend(_row_from_cloud(case, ply, sim_dir, params))
+            continue
         pid = ply.parent.name
         tf = sim_dir / pid / "truth.json"
         truth = json.loads(tf.read_text()) if tf.exists() else None
@@ -150,6 +160,27 @@ def _run_case_clouds(case: dict[str, Any], work: str, leaf_area: str | None, mar
         axis = np.array([*p.segmentation.stem.centre_xy, 0.0]) if p.segmentation is not None else np.zeros(3)
         rows.append(_compare(case, p, truth, axis, invariant=True))
     return {"case": case, "rows": rows, "t_analyze_s": time.perf_counter() - t0}
+
+
+def _row_from_cloud(case: dict[str, Any], ply: Path, sim_dir: Path, params: Any) -> list[dict[str, Any]]:
+    """Clouds mode on a row: the fused row cloud of an earlier stores run, split again into plants
+    (ids in the spec's order, as the session metadata lists them) and measured."""
+    from phenorig.analysis.segment.row import apply_unobservable, nadir_unobservable, split_row
+    from phenorig.analysis.traits.plant import measure_plant
+
+    ids = [p["id"] for p in json.loads((sim_dir / "manifest.json").read_text())["spec"]["plants"]]
+    pts = _read_ply_xyz(ply)
+    out = []
+    for rp in split_row(pts, ids).plants:
+        tf = sim_dir / rp.plant_id / "truth.json"
+        truth = json.loads(tf.read_text()) if tf.exists() else None
+        p = measure_plant(pts[rp.mask], params, plant_id=rp.plant_id)
+        # the benchmark's row camera looks straight down (seed 003 §2.1): stem traits it cannot see
+        # are reported as not observable, not scored
+        apply_unobservable(p, nadir_unobservable(pts[rp.mask], rp.foot_xy))
+        axis = np.array([*p.segmentation.stem.centre_xy, 0.0]) if p.segmentation is not None else np.array([*rp.foot_xy, 0.0])
+        out.append(_compare(case, p, truth, axis, invariant=True))
+    return out
 
 
 def _sample(model: Any, n: int, noise_m: float, rng: np.random.Generator) -> np.ndarray:
@@ -270,7 +301,7 @@ def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
     groups: dict[str, list[dict[str, Any]]] = {"all": rows}
     for r in rows:
         c = r["case"]
-        groups.setdefault(f"{c['rig']}/{c['sensor']}/{c['species']}", []).append(r)
+        groups.setdefault(f"{c.get('group', c['rig'])}/{c['sensor']}/{c['species']}", []).append(r)
     out: dict[str, Any] = {}
     for g, rs in groups.items():
         s: dict[str, Any] = {"plants": len(rs)}
@@ -350,7 +381,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--leaf-area", default=None, choices=("auto", "strip", "poisson", "mls"), help="mesh/clouds modes: leaf area method (default LeafParams')")
     ap.add_argument("--maize", type=int, default=20)
     ap.add_argument("--beets", type=int, default=5)
-    ap.add_argument("--row", type=int, default=10)
+    ap.add_argument("--row", type=int, default=10, help="plants in the seedling row (3-5 leaves, 0.13 m)")
+    ap.add_argument("--row-overlap", type=int, default=10, help="plants in the overlapping row (3-8 leaves, 0.13 m); 0 to skip")
     ap.add_argument("--sensors", default="d435i,kinect_v2")
     ap.add_argument("--views", type=int, default=36, help="turntable views per session (stores mode)")
     ap.add_argument("--resolution", default=None, help="stores mode: D435i mode WxH, e.g. 640x480 (default the spec's 1280x720)")
@@ -361,7 +393,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--per-plant", action="store_true", help="also print one diagnostics line per plant (leaf matches, stem diameter)")
     a = ap.parse_args(argv)
-    plan = cases(a.maize, a.beets, a.row, tuple(a.sensors.split(",")))
+    plan = cases(a.maize, a.beets, a.row, tuple(a.sensors.split(",")), a.row_overlap)
     noise = {kv.split("=")[0]: float(kv.split("=")[1]) for kv in a.noise_mm.split(",")}
     t0 = time.perf_counter()
     work = a.work or tempfile.mkdtemp(prefix="phenorig-acc-")

@@ -8,8 +8,28 @@ default ``method="stem_geodesic"`` does better: plants are anchored at their ste
 of points just above the ground, which are a few cm apart even when the canopies overlap) and every
 point goes to the plant it is connected to by the shortest path through the plant surface
 (multi-source Dijkstra on a radius graph); points not connected to any foot go to the horizontally
-nearest one. When fewer feet than plants are seen (occluded stems under a top-down camera) the
-density method is used instead.
+nearest one. Feet closer than half the row's nominal spacing (the median gap between the feet
+found on the ground) along the row are one plant, and a plant whose stem is not in view at all
+gets a virtual foot where the regular spacing puts it (:func:`_feet`). When fewer feet than plants
+are still seen the density method is used instead.
+
+Under a top-down camera (seed 003 §2.1) the stem is hidden under the leaves, so a foot is often a
+few voxels of stem seen between leaves, barely connected to its own canopy, while a neighbour's
+overlapping leaf connects the canopy to the neighbour's foot first. A maize stem stands upright, so
+the plant's whorl — where all its leaves leave the stem — lies straight above its foot: every point
+within ``column_radius_m`` (seed 003's 0.04 m critical distance) of the foot's vertical axis, and
+horizontally nearest to that foot, seeds the plant (``column_seeds``, off by default). On seed 300's
+row of 3-8 leaf maize at 0.13 m (canopies 0.13-0.56 m wide) it raises the share of correctly
+assigned points from 71 % to 82 %, but the traits get worse: where a taller neighbour's leaf arches
+over a small plant's axis, that leaf seeds the small plant (height +60 % on one plant). Canopies that
+interpenetrate this much (6-8 leaf maize at 0.13 m) are beyond both papers' rows — seed 003 drove
+over potted seedlings, seed 004 over V1-V4 maize at 0.13 m — and beyond what a top-down cloud can
+separate by geometry alone.
+
+:func:`nadir_unobservable` names the traits a top-down view cannot measure for one plant (the stem
+under a closed canopy), so the caller reports them as not observable instead of as a failed
+segmentation.
+
 
 The row frame is the reconstruction's: metres, z up, ground at z = 0, the row roughly along +x.
 Plants are numbered along the row direction and take their ids from the session metadata order.
@@ -18,6 +38,7 @@ Plants are numbered along the row direction and take their ids from the session 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import open3d as o3d
@@ -36,11 +57,15 @@ class RowParams:
     foot_cluster_m: float = 0.012
     min_foot_points: int = 5
     min_spacing_m: float = 0.05  # feet closer than this are one plant
+    spacing_merge: float = 0.5  # ... and closer than this x the nominal spacing (regular sowing, seed 004)
+    virtual_feet: bool = True  # plants with no stem in view placed by the regular spacing (_feet)
     graph_radius_m: float = 0.0055
     dbscan_eps_m: float = 0.04  # seed 003
     dbscan_min_points: int = 40  # seed 003
     bbox_margin_m: float = 0.002  # seed 003: cluster boxes + 0.002
     min_plant_points: int = 200
+    column_seeds: bool = False  # seed every point above a foot (module doc: more points right, worse traits)
+    column_radius_m: float = 0.04  # seed 003's 0.04 m; capped at 0.3 x the distance to the nearest other foot
 
 
 @dataclass(frozen=True)
@@ -67,23 +92,76 @@ def _row_direction(xy: np.ndarray) -> np.ndarray:
     return d if d[0] >= 0 else -d
 
 
-def _feet(v: np.ndarray, params: RowParams, expected: int | None = None) -> list[np.ndarray]:
-    """Stem feet, biggest first. With ``expected`` plants and fewer feet found in the ground slab,
-    the slab is raised step by step (up to ``max_foot_height_m``) and the new clusters far enough
-    from every kept foot are added, biggest first, until ``expected`` are found: under a top-down
-    camera a tall plant's leaves hide its stem's lowest centimetres (the 6-7 leaf maize of a
-    simulated row showed no point below 3 cm), but the stem shows a little higher."""
+def _feet(v: np.ndarray, params: RowParams, expected: int | None = None,
+          direction: np.ndarray | None = None) -> tuple[list[np.ndarray], list[bool]]:
+    """Stem feet, biggest first, and per foot whether it is virtual (below). With ``expected``
+    plants and fewer feet found in the ground slab, the slab is raised step by step (up to
+    ``max_foot_height_m``) and the new clusters far enough from every kept foot are added, biggest
+    first, until ``expected`` are found: under a top-down camera a tall plant's leaves hide its
+    stem's lowest centimetres (the 6-7 leaf maize of a simulated row showed no point below 3 cm), but
+    the stem shows a little higher.
+
+    A row is sown at a regular spacing (seed 004 §2.2: 0.13 m), so "far enough" is half the nominal
+    spacing — the median gap between consecutive ground-slab feet — not only ``min_spacing_m``: a
+    leaf tip or a second stem fragment a few cm from a found foot is not another plant. Plants whose
+    stem is not seen at all (covered by a neighbour's leaves: 0 % of the stem surface of one 4-leaf
+    seedling of seed 301's row was in the cloud) get a *virtual* foot where the regular spacing puts
+    them, in a gap between found feet about ``k + 1`` spacings wide; those are seeded by the column of
+    points above them (:func:`_column_seeds`)."""
     kept = _feet_in_slab(v, params, params.foot_height_m, [])
+    spacing = _nominal_spacing([k[0] for k in kept], direction) if expected is not None else None
+    min_sp = max(params.min_spacing_m, params.spacing_merge * spacing) if spacing else params.min_spacing_m
+    if spacing:  # the ground slab again with the spacing rule (a clod beside a foot made one gap short)
+        kept = _feet_in_slab(v, params, params.foot_height_m, [], min_spacing=min_sp, direction=direction)
+        spacing = _nominal_spacing([k[0] for k in kept], direction) or spacing
+        min_sp = max(params.min_spacing_m, params.spacing_merge * spacing)
     h = params.foot_height_m
     while expected is not None and len(kept) < expected and h < params.max_foot_height_m - 1e-9:
         h = min(h + params.foot_height_m, params.max_foot_height_m)
-        kept = _feet_in_slab(v, params, h, kept, limit=expected)
-    return [k[1] for k in kept]
+        kept = _feet_in_slab(v, params, h, kept, limit=expected, min_spacing=min_sp, direction=direction)
+    feet = [k[1] for k in kept]
+    virtual = [False] * len(feet)
+    if params.virtual_feet and expected is not None and spacing and direction is not None and len(kept) < expected:
+        for xy in _gap_feet([k[0] for k in kept], direction, spacing, expected - len(kept)):
+            d = np.linalg.norm(v[:, :2] - xy[None], axis=1)
+            col = np.flatnonzero(d < min(params.column_radius_m, 0.3 * spacing))
+            if len(col) >= params.min_foot_points:
+                feet.append(col)
+                virtual.append(True)
+    return feet, virtual
+
+
+def _nominal_spacing(feet_xy: list[np.ndarray], direction: np.ndarray | None) -> float | None:
+    """Median gap between consecutive feet along the row; None with fewer than 3 feet."""
+    if direction is None or len(feet_xy) < 3:
+        return None
+    a = np.sort(np.array([np.asarray(f) @ direction for f in feet_xy]))
+    gaps = np.diff(a)
+    return float(np.median(gaps)) if len(gaps) else None
+
+
+def _gap_feet(feet_xy: list[np.ndarray], direction: np.ndarray, spacing: float, missing: int) -> list[np.ndarray]:
+    """Positions of up to ``missing`` plants in the gaps between consecutive feet: a gap of about
+    ``k + 1`` nominal spacings holds ``k`` plants, evenly spaced (widest gaps first)."""
+    xy = np.array(feet_xy, dtype=np.float64)
+    xy = xy[np.argsort(xy @ direction)]
+    cands = []
+    for a, b in zip(xy[:-1], xy[1:], strict=True):
+        k = int(round(float((b - a) @ direction) / spacing)) - 1
+        for j in range(1, k + 1):
+            cands.append((float((b - a) @ direction) / (k + 1), a + (b - a) * j / (k + 1)))
+    cands.sort(key=lambda c: -c[0])
+    return [c[1] for c in cands[:missing]]
 
 
 def _feet_in_slab(v: np.ndarray, params: RowParams, height: float, kept: list[tuple[np.ndarray, np.ndarray]],
-                  limit: int | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+                  limit: int | None = None, min_spacing: float | None = None,
+                  direction: np.ndarray | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Foot clusters in the slab up to ``height`` added to ``kept``: at least ``min_spacing_m`` from
+    every kept foot, and ``min_spacing`` along the row ``direction`` (the plants' spacing is along
+    the row; the lateral offsets are sowing scatter)."""
     kept = list(kept)
+    min_spacing = params.min_spacing_m if min_spacing is None else min_spacing
     z = v[:, 2]
     slab = (z >= params.soil_tolerance_m) & (z < params.soil_tolerance_m + height)
     comp = radius_components(v[:, :2], params.foot_cluster_m, slab) if slab.any() else np.full(len(v), -1)
@@ -96,9 +174,28 @@ def _feet_in_slab(v: np.ndarray, params: RowParams, height: float, kept: list[tu
     for _, xy, idx in feet:  # biggest first; drop feet too close to a kept one
         if limit is not None and len(kept) >= limit:
             break
-        if all(np.linalg.norm(xy - k[0]) >= params.min_spacing_m for k in kept):
+        if all(np.linalg.norm(xy - k[0]) >= params.min_spacing_m
+               and (direction is None or abs(float((xy - k[0]) @ direction)) >= min_spacing) for k in kept):
             kept.append((xy, idx))
     return kept
+
+
+def _column_seeds(v: np.ndarray, feet: list[np.ndarray], foot_xy: np.ndarray, params: RowParams) -> list[np.ndarray]:
+    """Each foot plus the points of the vertical column above it that are horizontally nearest to
+    that foot (module doc). The radius is capped at 0.3 x the distance to the nearest other foot so
+    that columns of close plants stay apart."""
+    d = np.linalg.norm(v[:, None, :2] - foot_xy[None], axis=2)
+    nearest = d.argmin(axis=1)
+    if len(foot_xy) > 1:
+        ff = np.linalg.norm(foot_xy[:, None] - foot_xy[None], axis=2)
+        np.fill_diagonal(ff, np.inf)
+        radius = np.minimum(params.column_radius_m, 0.3 * ff.min(axis=1))
+    else:
+        radius = np.full(1, params.column_radius_m)
+    out = []
+    for i, f in enumerate(feet):
+        out.append(np.union1d(f, np.flatnonzero((nearest == i) & (d[:, i] < radius[i]))))
+    return out
 
 
 def _density_bbox(v: np.ndarray, along: np.ndarray, params: RowParams) -> np.ndarray:
@@ -142,13 +239,19 @@ def split_row(points: np.ndarray, plant_ids: list[str] | None = None, params: Ro
     expected = len(plant_ids) if plant_ids else None
     lab = None
     if method == "stem_geodesic":
-        feet = _feet(v, params, expected)
+        feet, virtual = _feet(v, params, expected, direction)
         if len(feet) == 0 or (expected is not None and len(feet) < expected):
             problems.append(f"found {len(feet)} stem feet for {expected} plants; fell back to density_bbox (seed 003)")
             method = "density_bbox"
         else:
-            lab = geodesic_assign(v, feet, params.graph_radius_m)
             foot_xy = np.array([np.median(v[f, :2], axis=0) for f in feet])
+            if params.column_seeds:
+                sources = _column_seeds(v, feet, foot_xy, params)
+            else:  # virtual feet are columns already (_feet)
+                sources = feet
+            if any(virtual):
+                problems.append(f"{sum(virtual)} plant(s) with no stem in view placed by the row's regular spacing")
+            lab = geodesic_assign(v, sources, params.graph_radius_m)
             miss = lab < 0
             if miss.any():  # not connected to any foot: the horizontally nearest foot
                 d = np.linalg.norm(v[miss, None, :2] - foot_xy[None], axis=2)
@@ -165,8 +268,7 @@ def split_row(points: np.ndarray, plant_ids: list[str] | None = None, params: Ro
     for c in np.unique(lab[lab >= 0]):
         sel = lab == c
         if method == "stem_geodesic":
-            low = sel & (v[:, 2] < params.soil_tolerance_m + params.foot_height_m)
-            foot = np.median(v[low if low.any() else sel, :2], axis=0)
+            foot = foot_xy[c]
         else:
             foot = np.median(v[sel, :2], axis=0)
         groups.append((float(foot @ direction), foot, c))
@@ -179,3 +281,74 @@ def split_row(points: np.ndarray, plant_ids: list[str] | None = None, params: Ro
         pid = plant_ids[i] if plant_ids and i < len(plant_ids) else f"plant_{i + 1:02d}"
         plants.append(RowPlant(pid, i, pos, foot, full == c))
     return RowSplit(plants, direction, method, problems)
+
+
+@dataclass(frozen=True)
+class ObservabilityParams:
+    """When a top-down view shows a plant's stem. The stem traits are measured low on the stem
+    (seed 000: the 3rd internode; seed 001: the RANSAC line along the stem), so the view must show
+    the stem's lower part: ``slab_m`` slabs from the ground up to ``stem_band_m`` (or half the plant's
+    height when lower), each seen when it holds ``min_points`` within ``radius_m`` of the foot's
+    vertical axis; the stem counts as observable when ``min_seen_fraction`` of the slabs are seen."""
+
+    radius_m: float = 0.015  # a maize stem is <= 25 mm thick (seed 000 Table 3: 9-25 mm)
+    slab_m: float = 0.01
+    stem_band_m: float = 0.10
+    min_points: int = 5
+    min_seen_fraction: float = 0.6
+    soil_tolerance_m: float = 0.003
+    max_tilt_deg: float = 30.0  # a view within this of straight down is a top-down view
+
+
+NADIR_STEM_TRAITS = ("stem_diameter_m", "stem_height_m")
+
+
+def top_down_view(view_poses: list[np.ndarray] | np.ndarray, params: ObservabilityParams = ObservabilityParams()) -> bool:
+    """True when the cameras (cam2row 4x4 poses, z forward) look straight down within
+    ``max_tilt_deg`` on average: seed 003's mount (camera z perpendicular to the ground)."""
+    poses = np.asarray(view_poses, dtype=np.float64).reshape(-1, 4, 4)
+    if len(poses) == 0:
+        return False
+    fwd = poses[:, :3, 2].mean(axis=0)
+    fwd = fwd / (np.linalg.norm(fwd) or 1.0)
+    return bool(-fwd[2] >= np.cos(np.radians(params.max_tilt_deg)))
+
+
+def nadir_unobservable(points: np.ndarray, foot_xy: np.ndarray,
+                       params: ObservabilityParams = ObservabilityParams()) -> dict[str, str]:
+    """Traits of one plant (its row cloud, z up, ground z = 0) that a top-down camera could not
+    observe, each with the reason, to be reported as such rather than as a failed segmentation.
+    Empty when the lower stem was seen (a seedling whose few leaves leave the stem in view)."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(pts) == 0:
+        return {}
+    height = float(pts[:, 2].max())
+    top = min(params.stem_band_m, 0.5 * height)
+    edges = np.arange(params.soil_tolerance_m, top + 1e-9, params.slab_m)
+    if len(edges) < 2:
+        return {}
+    near = np.linalg.norm(pts[:, :2] - np.asarray(foot_xy, float)[None, :2], axis=1) < params.radius_m
+    counts, _ = np.histogram(pts[near, 2], bins=edges)
+    seen = int(np.sum(counts >= params.min_points))
+    if seen >= params.min_seen_fraction * len(counts):
+        return {}
+    why = (f"not observable from a top-down view: the stem is hidden under the leaves "
+           f"({seen} of {len(counts)} {params.slab_m * 100:g} cm slabs of the lowest {top * 100:.0f} cm of the stem seen)")
+    return {k: why for k in NADIR_STEM_TRAITS}
+
+
+def apply_unobservable(traits: Any, reasons: dict[str, str]) -> None:
+    """Record ``reasons`` (from :func:`nadir_unobservable`) on one plant's traits
+    (``phenorig.analysis.traits.plant.PlantTraits``: trait attributes, ``problems``, ``status``,
+    ``provenance``): each named trait becomes NaN with the reason in its provenance, the problems the
+    organ stage reported for it (a stem "not found") are replaced by the reason, and the status is
+    rebuilt from them — ``partial: stem_diameter_m: not observable from a top-down view: ...``."""
+    if not reasons:
+        return
+    for name, why in reasons.items():
+        setattr(traits, name, float("nan"))
+        traits.provenance[name] = {"status": "not_observable", "reason": why}
+    kept = [p for p in traits.problems if p.split(":", 1)[0].strip() not in reasons]
+    traits.problems = kept + [f"{name}: {why}" for name, why in reasons.items()]
+    if not str(traits.status).startswith("failed"):
+        traits.status = "partial: " + "; ".join(traits.problems)

@@ -1,0 +1,83 @@
+"""Pose streams of a moving platform are smoothed before they are sampled at the frames
+(analysis.reconstruct.platform.PoseSmoothing): white total-station / IMU noise shrinks, the
+platform's own motion (a drive with a slow wobble) passes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from phenorig.analysis.errors import PoseStreamError
+from phenorig.analysis.reconstruct.platform import (
+    PlatformGeometry,
+    PoseSmoothing,
+    local_poly,
+    poses_from_streams,
+    smooth_attitude,
+    smooth_positions,
+)
+
+
+def _track(t_s: np.ndarray) -> np.ndarray:
+    # 0.3 m/s along x, 1 cm steering sway at 0.15 Hz, 1 cm prism wobble at 0.7 Hz (rigs.PlatformParams)
+    return np.stack([0.3 * t_s, 0.01 * np.sin(2 * np.pi * 0.15 * t_s) + 0.01 * np.sin(2 * np.pi * 0.7 * t_s),
+                     1.55 + 0.005 * np.sin(2 * np.pi * 0.7 * t_s)], axis=1)
+
+
+def _euler(t_s: np.ndarray) -> np.ndarray:
+    return np.stack([2.0 * np.sin(2 * np.pi * 0.15 * t_s), 0.3 * np.sin(2 * np.pi * 0.9 * t_s),
+                     0.4 * np.sin(2 * np.pi * 0.7 * t_s)], axis=1)
+
+
+def test_quadratic_motion_is_reproduced_exactly():
+    t = np.arange(0, 4e9, 5e7).astype(np.int64)  # 20 Hz
+    s = t / 1e9
+    xyz = np.stack([0.3 * s, 0.02 * s**2, np.full_like(s, 1.5)], axis=1)
+    q = np.array([0.37e9, 1.81e9, 3.5e9])
+    out = local_poly(t, xyz, q, 0.45)
+    sq = q / 1e9
+    np.testing.assert_allclose(out, np.stack([0.3 * sq, 0.02 * sq**2, np.full(3, 1.5)], axis=1), atol=1e-12)
+
+
+def test_noisy_streams_get_closer_to_the_true_motion():
+    rng = np.random.default_rng(3)
+    t_ts = np.arange(0, 6e9, 5e7).astype(np.int64)  # total station 20 Hz, 2 mm noise
+    t_imu = np.arange(0, 6e9, 1e7).astype(np.int64)  # IMU 100 Hz, 0.5 / 0.1 / 0.1 deg noise
+    frames = np.arange(0.5e9, 5.5e9, 1e9 / 30).astype(np.int64)
+    xyz = _track(t_ts / 1e9) + rng.normal(0, 0.002, (len(t_ts), 3))
+    rot = Rotation.from_euler("ZYX", _euler(t_imu / 1e9) + rng.normal(0, 1, (len(t_imu), 3)) * [0.5, 0.1, 0.1], degrees=True)
+    true_p, true_r = _track(frames / 1e9), Rotation.from_euler("ZYX", _euler(frames / 1e9), degrees=True)
+    p_raw = np.stack([np.interp(frames, t_ts, xyz[:, j]) for j in range(3)], axis=1)
+    p_sm = smooth_positions(t_ts, xyz, frames)
+    e_raw, e_sm = (np.sqrt(np.mean(np.sum((p - true_p) ** 2, axis=1))) for p in (p_raw, p_sm))
+    assert e_sm < 0.65 * e_raw and e_sm < 0.002
+    r_sm = smooth_attitude(t_imu, rot, frames)
+    a_sm = np.degrees((r_sm.inv() * true_r).magnitude())
+    assert np.sqrt(np.mean(a_sm**2)) < 0.2  # the raw samples are 0.5 deg off in yaw
+
+
+def test_poses_use_the_smoothing_and_can_skip_it():
+    t_ts = np.arange(0, 3e9, 5e7).astype(np.int64)
+    xyz = _track(t_ts / 1e9)
+    frames = np.array([1.0e9, 1.5e9])
+    geom = PlatformGeometry((0.0, 0.0, 1.55), np.eye(4))
+    a = poses_from_streams(frames, t_ts, xyz, None, None, geom)
+    b = poses_from_streams(frames, t_ts, xyz, None, None, geom, smoothing=None)
+    np.testing.assert_allclose(a[:, :3, 3], b[:, :3, 3], atol=2e-4)  # noise-free: both follow the track
+    assert PoseSmoothing().ts_window_s > 0
+
+
+def test_a_gap_in_the_track_is_still_a_typed_error():
+    t_ts = np.r_[np.arange(0, 1e9, 5e7), np.arange(2.5e9, 4e9, 5e7)].astype(np.int64)
+    with pytest.raises(PoseStreamError, match="gap"):
+        smooth_positions(t_ts, _track(t_ts / 1e9), np.array([1.8e9]))
+
+
+def test_attitude_smoothing_survives_quaternion_sign_flips():
+    t = np.arange(0, 2e9, 1e7).astype(np.int64)
+    rot = Rotation.from_euler("Z", np.linspace(170, 190, len(t))[:, None], degrees=True)  # crosses 180 deg
+    q = rot.as_quat()
+    q[::2] *= -1  # the same rotations, alternating quaternion signs
+    out = smooth_attitude(t, Rotation.from_quat(q), np.array([1.0e9]))
+    assert out.as_euler("ZYX", degrees=True)[0, 0] % 360 == pytest.approx(170 + 20 * 100 / 199, abs=1e-3)  # sample 100 of 200

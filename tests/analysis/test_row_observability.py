@@ -1,0 +1,66 @@
+"""Stem traits a top-down camera cannot observe are named as such (analysis.segment.row)."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+from phenorig.analysis.segment.row import NADIR_STEM_TRAITS, nadir_unobservable, top_down_view
+
+
+def _plant(stem_from_m: float, rng: np.random.Generator) -> np.ndarray:
+    """A 0.3 m maize-like cloud: a canopy disc of leaves from 0.12 m up, and the stem (r = 8 mm)
+    seen from ``stem_from_m`` upwards."""
+    n = 20_000
+    r, a = 0.2 * np.sqrt(rng.random(n)), rng.uniform(0, 2 * np.pi, n)
+    canopy = np.c_[0.5 + r * np.cos(a), r * np.sin(a), 0.12 + 0.18 * rng.random(n)]
+    z = rng.uniform(0.0, 0.12, 3000)
+    b = rng.uniform(0, 2 * np.pi, 3000)
+    stem = np.c_[0.5 + 0.008 * np.cos(b), 0.008 * np.sin(b), z][z >= stem_from_m]
+    return np.vstack([canopy, stem])
+
+
+def test_a_stem_in_view_is_observable():
+    pts = _plant(0.0, np.random.default_rng(1))
+    assert nadir_unobservable(pts, np.array([0.5, 0.0])) == {}
+
+
+def test_a_stem_under_the_canopy_is_reported_not_observable():
+    pts = _plant(0.09, np.random.default_rng(2))  # only the top 3 cm below the leaves are seen
+    out = nadir_unobservable(pts, np.array([0.5, 0.0]))
+    assert set(out) == set(NADIR_STEM_TRAITS)
+    assert all(v.startswith("not observable from a top-down view: the stem is hidden under the leaves") for v in out.values())
+    assert re.search(r"\(\d+ of \d+ 1 cm slabs of the lowest 10 cm", out["stem_diameter_m"])
+
+
+def test_top_down_view_is_told_from_an_oblique_one():
+    down = np.eye(4)
+    down[:3, :3] = np.diag([-1.0, 1.0, -1.0])  # seed 003: camera z perpendicular to the ground
+    assert top_down_view([down, down])
+    oblique = np.eye(4)
+    c, s = np.cos(np.radians(45)), np.sin(np.radians(45))
+    oblique[:3, 2] = [0.0, c, -s]  # seed 004: 45 deg down from the side
+    assert not top_down_view([oblique])
+    assert not top_down_view([])
+
+
+def test_unobservable_stem_replaces_the_segmentation_failure_in_the_status():
+    from phenorig.analysis.segment.row import apply_unobservable
+    from phenorig.analysis.traits.plant import PlantParams, measure_plant
+
+    from test_segment_organs import plant, sample
+
+    pts, _ = sample(plant("maize", 5, 3), 40_000, 0.001, 3)
+    hidden = (np.hypot(pts[:, 0], pts[:, 1]) < 0.03) & (pts[:, 2] < 0.09)  # the stem under the leaves
+    pts = pts[~hidden]
+    pt = measure_plant(pts, PlantParams(species="maize"), plant_id="R1")
+    reasons = nadir_unobservable(pts, np.zeros(2))
+    assert set(reasons) == set(NADIR_STEM_TRAITS)
+    apply_unobservable(pt, reasons)
+    assert np.isnan(pt.stem_diameter_m) and np.isnan(pt.stem_height_m)
+    assert pt.status.startswith("partial: ")
+    assert "stem_diameter_m: not observable from a top-down view: the stem is hidden under the leaves" in pt.status
+    assert "organ segmentation found no stem" not in pt.status
+    assert pt.provenance["stem_height_m"]["status"] == "not_observable"
+    assert np.isfinite(pt.height_m)  # the other traits are kept

@@ -1,0 +1,43 @@
+"""Row split with the row's regular spacing (analysis.segment.row._feet): a second stem fragment a
+few cm from a found foot is not another plant, and a plant whose stem is not in view at all gets a
+virtual foot where the spacing puts it."""
+
+from __future__ import annotations
+
+import numpy as np
+from test_segment_row import row
+
+from phenorig.analysis.segment.row import RowParams, split_row
+
+
+def test_a_plant_with_no_stem_in_view_gets_a_virtual_foot() -> None:
+    pts, owner, xs = row(6)
+    # plant 2's stem and lower leaves are hidden below 9 cm, above the raised foot slab (8 cm)
+    hidden = (owner == 2) & (pts[:, 2] < 0.09)
+    pts, owner = pts[~hidden], owner[~hidden]
+    ids = [f"P{i}" for i in range(6)]
+    split = split_row(pts, ids)
+    assert split.method == "stem_geodesic"
+    assert any("regular spacing" in p for p in split.problems)
+    assert [p.plant_id for p in split.plants] == ids
+    for p, x in zip(split.plants, xs, strict=True):
+        assert abs(p.position_m - x) < 0.03
+        assert np.mean(owner[p.mask] == p.index) > 0.7
+    # without the spacing prior the same row falls back to seed 003's density clustering
+    off = split_row(pts, ids, RowParams(virtual_feet=False))
+    assert off.method == "density_bbox" or len(off.plants) != 6 or any("fell back" in q for q in off.problems)
+
+
+def test_a_stray_cluster_near_a_foot_is_not_another_plant() -> None:
+    pts, owner, xs = row(5)
+    rng = np.random.default_rng(7)
+    # a clod / leaf-tip cluster 4 cm beside plant 1's foot (along the row) and 4 cm to the side,
+    # 5.7 cm from the foot: further than min_spacing_m, closer than half the 0.13 m spacing
+    clod = np.c_[xs[1] + 0.04 + rng.normal(0, 0.002, 60), 0.04 + rng.normal(0, 0.002, 60), rng.uniform(0.005, 0.015, 60)]
+    hidden = (owner == 3) & (pts[:, 2] < 0.05)
+    pts = np.vstack([pts[~hidden], clod])
+    owner = np.r_[owner[~hidden], np.full(60, 1)]
+    split = split_row(pts, [f"P{i}" for i in range(5)])
+    pos = [p.position_m for p in split.plants]
+    assert len(pos) == 5
+    np.testing.assert_allclose(pos, xs, atol=0.03)
