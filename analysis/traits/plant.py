@@ -197,7 +197,8 @@ def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str
         if params.species == "maize":
             # nodes: the leaves' bases prolonged to the stem surface (extend_to_stem), else the segmentation's
             nodes = [lt.insertion_height_m for lt in out.leaves] if len(out.leaves) == seg.leaf_count else list(seg.insertions_z)
-            r = attempt("stem_diameter_m", lambda: stem_diameter(stem_pts, nodes, params.stem))
+            # the leaves' points let the stem fit drop blade bases fused with the stem (stem.py module doc)
+            r = attempt("stem_diameter_m", lambda: stem_diameter(stem_pts, nodes, params.stem, leaf_points=pts[labels >= leaf_label(1)]))
             if r is not None:
                 out.stem_diameter_m, prov["stem_diameter_m"] = r
             r = attempt("stem_height_m", lambda: stem_height(stem_pts, params.stem))

@@ -16,6 +16,34 @@ linear regression" ch. 6: the geometric circle fit's essential bias), so the LSQ
 stem comes out ~60 % large. We therefore take the LSQ cylinder's axis and fit, by maximum
 likelihood, the cross-section's density: a circle convolved with a 2-D Gaussian (Rice, unknown
 R and sigma) mixed with uniform clutter on the disc (stray leaf-base and flying-pixel points).
+
+Sub-window (``narrowest_fraction``): the fused cloud's stem label carries the bases of the leaves
+that leave each node steeply (18-45 deg from vertical, sim/plants/maize.py; seed 000 §4's
+"interference ... at the edge of the maize stem"): just above a node the blade is within the depth
+noise of the stem surface and is fused with it, so on thin stems (3-4 leaves, radius ~ sigma) the
+cross-section becomes a blob several times the stem's size. A leaf only ever adds points *outside*
+the stem (the same principle as the organ tracker's inner ring), so the part of the internode whose
+cross-section is narrowest is the least contaminated one; the stem itself changes little along a
+third of an internode (taper 0.6 over the whole stem). We therefore slide a window of
+``narrowest_fraction`` of the internode (at least ``narrowest_min_m``) along the LSQ axis, score it by
+the median over azimuth sectors of the per-sector median distance to the axis (a window seeing the
+stem from one side only is skipped: ``narrowest_coverage`` of ``narrowest_sectors`` sectors must be
+seen) and fit the noise-aware radius on the narrowest window, together with every window whose
+score is within ``narrowest_tolerance_se`` standard errors of it (the one-standard-error rule of
+Breiman et al. 1984, CART §3.4: the minimum of noisy scores is biased low, so on a clean stem the
+neighbouring windows join it).
+
+Blade exclusion (``blade_exclusion_sigmas``, when the leaves' points are given): the fused blade
+base is the continuation of a leaf the segmentation did label, so stem points within k sigma of a
+leaf point cannot be told from that blade at the cloud's noise level and are dropped before the
+fit. sigma is measured on the cloud itself, independently of the stem: a blade is a thin sheet,
+so the spread of its points along the local normal is the fused depth noise; only near-vertical
+patches are used, since the stem wall is vertical and the ring of turntable views gives every
+vertical surface the same noise across it (a horizontal blade sees the depth noise
+foreshortened). Known limit: on a 3-4 leaf seedling the 3rd internode is the
+youngest one, wrapped by the steep young blades over its whole length; where the segmentation
+labels those blade bases stem and places their nodes 10-20 mm high, no window is clean and the
+diameter can stay 15-55 % high on 640x480 fused clouds.
 """
 
 from __future__ import annotations
@@ -24,6 +52,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares, minimize
+from scipy.spatial import cKDTree
 from scipy.special import i0e
 
 from phenorig.analysis.errors import TraitError
@@ -43,6 +72,18 @@ class StemParams:
     radius: str = "noisy_circle"  # radius estimator (module doc); or "lsq" (seed 000's plain fit)
     max_circle_points: int = 400
     clutter_margin_m: float = 0.008  # noisy_circle: points up to this beyond the LSQ radius enter the fit
+    narrowest_fraction: float = 0.3  # noisy_circle: fit on the narrowest window of this internode fraction (module doc); 0: whole internode
+    narrowest_min_m: float = 0.004  # ... at least this tall
+    narrowest_step_m: float = 0.002  # ... slid in steps of this
+    narrowest_sectors: int = 8
+    narrowest_coverage: int = 6  # sectors (of narrowest_sectors) with >= 5 points a window must cover
+    narrowest_min_points: int = 40
+    blade_exclusion_sigmas: float = 2.0  # drop stem points within this many noise sigmas of a leaf point (module doc); 0: off
+    blade_radius_m: float = 0.006  # blade noise: neighbourhood of a blade patch
+    blade_samples: int = 1500  # ... patches sampled
+    blade_max_nz: float = 0.3  # ... |normal z| below this: a near-vertical patch, as the stem wall
+    blade_min_patches: int = 30
+    narrowest_tolerance_se: float = 1.0  # windows within this many standard errors of the narrowest are kept too (one-SE rule)
 
 
 @dataclass(frozen=True)
@@ -204,10 +245,82 @@ def internode_points(
     return stem_points[sel], (lo + pad, hi - pad)
 
 
+def narrowest_window(h: np.ndarray, uv: np.ndarray, params: StemParams = StemParams()) -> tuple[np.ndarray, tuple[float, float]] | None:
+    """Mask of the points in the narrowest window along the axis (module doc, "Sub-window").
+
+    ``h`` is each point's position along the axis, ``uv`` its offset across it. The score of a window
+    is the median over azimuth sectors of the per-sector median distance to the axis, so a leaf base
+    on one or two sides does not count more than the stem it hugs. Returns ``None`` when no window
+    holds enough points seen from enough sides (the caller keeps the whole internode).
+    """
+    if len(h) == 0 or params.narrowest_fraction <= 0:
+        return None
+    rho = np.hypot(uv[:, 0], uv[:, 1])
+    sec = ((np.arctan2(uv[:, 1], uv[:, 0]) + np.pi) / (2 * np.pi) * params.narrowest_sectors).astype(int) % params.narrowest_sectors
+    z0, z1 = float(h.min()), float(h.max())
+    hs = max(params.narrowest_fraction * (z1 - z0), params.narrowest_min_m)
+    wins: list[tuple[float, float, float]] = []  # (score, start, standard error of the score)
+    for s0 in np.arange(z0, max(z1 - hs, z0) + 1e-9, params.narrowest_step_m):
+        m = (h >= s0) & (h < s0 + hs)
+        if m.sum() < params.narrowest_min_points:
+            continue
+        meds = [float(np.median(rho[m][sec[m] == k])) for k in range(params.narrowest_sectors) if (sec[m] == k).sum() >= 5]
+        if len(meds) < params.narrowest_coverage:
+            continue
+        # standard error of a median of n points: 1.2533 sigma / sqrt(n), sigma from the MAD
+        spread = 1.4826 * float(np.median(np.abs(rho[m] - np.median(rho[m]))))
+        wins.append((float(np.median(meds)), float(s0), 1.2533 * spread / np.sqrt(m.sum())))
+    if not wins:
+        return None
+    # the minimum of noisy scores is biased low: keep every window not significantly wider than the
+    # narrowest (narrowest_tolerance_se standard errors; the one-standard-error rule), so a clean stem
+    # keeps its whole internode
+    score, _, se = min(wins)
+    keep = np.zeros(len(h), dtype=bool)
+    lo_hi = [np.inf, -np.inf]
+    for sc, s0, _ in wins:
+        if sc <= score + params.narrowest_tolerance_se * se:
+            keep |= (h >= s0) & (h < s0 + hs)
+            lo_hi = [min(lo_hi[0], s0), max(lo_hi[1], s0 + hs)]
+    return keep, (lo_hi[0], lo_hi[1])
+
+
+def blade_noise_sigma(leaf_points: np.ndarray, params: StemParams = StemParams()) -> float | None:
+    """Fused depth noise across a near-vertical surface, from the blades' thickness (module doc,
+    "Blade exclusion"): the standard deviation, over sampled patches with a near-horizontal normal,
+    of a patch centre's offset from the plane of its ``blade_radius_m`` neighbourhood (the
+    ``blade_min_patches`` most vertical patches when fewer are near-vertical). ``None`` when the
+    blades hold fewer than ``blade_min_patches`` patches."""
+    pts = np.asarray(leaf_points, dtype=np.float64)
+    if len(pts) < 15:
+        return None
+    tree = cKDTree(pts)
+    idx = np.random.default_rng(0).choice(len(pts), min(params.blade_samples, len(pts)), replace=False)
+    patches = []  # (|normal z|, offset of the patch centre along the normal)
+    for i, nb in zip(idx, tree.query_ball_point(pts[idx], params.blade_radius_m), strict=True):
+        if len(nb) < 15:
+            continue
+        q = pts[nb]
+        c = q.mean(axis=0)
+        n = np.linalg.svd(q - c, full_matrices=False)[2][2]
+        patches.append((abs(float(n[2])), float((pts[i] - c) @ n)))
+    if len(patches) < params.blade_min_patches:
+        return None
+    arr = np.array(patches)
+    vertical = arr[arr[:, 0] < params.blade_max_nz]
+    if len(vertical) < params.blade_min_patches:  # broad, inclined blades: their most vertical patches
+        vertical = arr[np.argsort(arr[:, 0])[: params.blade_min_patches]]
+    return float(np.std(vertical[:, 1]))
+
+
 def stem_diameter(
-    stem_points: np.ndarray, insertions_z: list[float], params: StemParams = StemParams()
+    stem_points: np.ndarray, insertions_z: list[float], params: StemParams = StemParams(),
+    leaf_points: np.ndarray | None = None,
 ) -> tuple[float, dict]:
-    """Diameter of the cylinder fitted to the chosen internode; returns ``(value, provenance)``."""
+    """Diameter of the cylinder fitted to the chosen internode; returns ``(value, provenance)``.
+
+    ``leaf_points`` (the plant's leaf-labelled points), when given, enable the blade exclusion
+    (module doc)."""
     if len(stem_points) < params.min_points:
         msg = f"stem diameter needs at least {params.min_points} stem points, got {len(stem_points)}; the organ segmentation found no stem"
         raise TraitError(msg)
@@ -217,6 +330,19 @@ def stem_diameter(
         z = stem_points[:, 2]
         seg = stem_points[z <= np.quantile(z, 0.5)] if len(stem_points) else seg
         lo, hi = (float(seg[:, 2].min()), float(seg[:, 2].max())) if len(seg) else (lo, hi)
+    blade: dict = {}
+    if leaf_points is not None and params.blade_exclusion_sigmas > 0 and params.radius == "noisy_circle" and len(leaf_points) >= 15:
+        sigma_b = blade_noise_sigma(leaf_points, params)
+        if sigma_b is not None and sigma_b > 0:
+            reach = params.blade_exclusion_sigmas * sigma_b
+            dist, _ = cKDTree(np.asarray(leaf_points, dtype=np.float64)).query(seg, distance_upper_bound=reach)
+            kept = seg[~np.isfinite(dist)]
+            blade = {"method": "drop stem points near leaf points", "noise_sigma_m": round(sigma_b, 6),
+                     "sigmas": params.blade_exclusion_sigmas, "dropped": int(len(seg) - len(kept))}
+            if len(kept) >= max(params.min_points, params.narrowest_min_points):
+                seg = kept
+            else:  # the blades cover the whole internode: keep it, the window and clutter model remain
+                blade["dropped"], blade["note"] = 0, f"only {len(kept)} points left; exclusion not applied"
     cyl = fit_cylinder(seg, params, axis_hint=np.array([0.0, 0.0, 1.0]))
     diameter, extra = cyl.diameter_m, {}
     if params.radius == "noisy_circle":
@@ -228,6 +354,14 @@ def stem_diameter(
         rel = seg - cyl.point
         uv = np.stack([rel @ u, rel @ w], axis=1)
         near = np.linalg.norm(uv, axis=1) < cyl.radius_m + params.clutter_margin_m
+        win, window = narrowest_window(rel @ a, uv, params), {}
+        if win is not None and (near & win[0]).sum() >= params.min_points:
+            near &= win[0]
+            zs = seg[win[0], 2]  # the window's heights in the plant frame (the axis is near vertical)
+            window = {"method": "narrowest_sector_median", "fraction": params.narrowest_fraction, "min_m": params.narrowest_min_m,
+                      "sectors": params.narrowest_sectors, "tolerance_se": params.narrowest_tolerance_se,
+                      "z_range_m": [round(float(zs.min()), 5), round(float(zs.max()), 5)],
+                      "points": int(win[0].sum())}
         if near.sum() >= params.min_points:
             sub = uv[near]
             if len(sub) > params.max_circle_points:  # four parameters: a few hundred points determine them
@@ -235,7 +369,7 @@ def stem_diameter(
             _, r_ml, sigma, eps = noisy_circle(sub, np.zeros(2), cyl.radius_m, r_max=cyl.radius_m + params.clutter_margin_m)
             if np.isfinite(r_ml) and 0 < r_ml < 0.05:
                 diameter = 2.0 * r_ml
-                extra = {"radius": "noisy_circle_ml", "noise_sigma_m": round(sigma, 6), "clutter_fraction": round(eps, 4),
+                extra = {"window": window or "whole internode", "radius": "noisy_circle_ml", "noise_sigma_m": round(sigma, 6), "clutter_fraction": round(eps, 4),
                          "lsq_diameter_m": round(cyl.diameter_m, 6),
                          "radius_source": "Rice (circle + isotropic Gaussian) + uniform clutter MLE; Chernov 2010 ch. 6 bias of the LSQ fit"}
     prov = {
@@ -246,6 +380,7 @@ def stem_diameter(
         "points": len(seg),
         "inliers": cyl.inliers,
         "ransac_tolerance_m": params.ransac_tolerance_m,
+        **({"blade_exclusion": blade} if blade else {}),
         **extra,
     }
     return diameter, prov
