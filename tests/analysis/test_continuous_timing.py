@@ -9,13 +9,14 @@ some arrive ~11 ms late (measured on a demo session: every ~13th sample 0.4 deg 
 from __future__ import annotations
 
 import numpy as np
-import open3d as o3d
 import pytest
 
 from phenorig.analysis.reconstruct import registration
 from phenorig.analysis.reconstruct.axis import axis_rotation
 from phenorig.analysis.reconstruct.continuous import ContinuousParams, fit_track, interpolate_angles
-from phenorig.analysis.reconstruct.registration import Edge, RegistrationParams, prepare, register_views
+from phenorig.analysis.reconstruct.registration import RegistrationParams, register_views
+
+from registration_scenes import fake_icp, turning_views  # tests/analysis/registration_scenes.py
 
 SPEED = 40.0  # deg/s
 POLL_NS = 50_000_000  # 20 Hz, the demo's turntable_poll_hz
@@ -96,43 +97,14 @@ def test_frames_without_angle_stay_without_and_sparse_windows_interpolate():
         ContinuousParams(track_window_s=-1.0)
 
 
-def _views(n=12, seed=0):
-    """n views of a small asymmetric plant turning about the z axis, and the true poses."""
-    rng = np.random.default_rng(seed)
-    t = rng.uniform(0, 1, 600)
-    a = np.c_[0.08 * t, 0.01 * rng.uniform(-1, 1, 600), 0.03 + 0.08 * t]
-    b = np.c_[-0.05 * t, 0.008 * rng.uniform(-1, 1, 600), 0.05 + 0.06 * t]
-    stem = np.c_[rng.normal(0, 0.002, (300, 2)), rng.uniform(0, 0.1, 300)]
-    plant = np.vstack([a, b, stem])
-    truth = [axis_rotation(np.zeros(3), np.array([0.0, 0.0, 1.0]), -360.0 * i / n) for i in range(n)]
-    views = []
-    for T in truth:
-        inv = np.linalg.inv(T)
-        views.append(prepare(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(plant @ inv[:3, :3].T + inv[:3, 3])), 0.004))
-    return views, truth
-
-
-def _fake_icp(truth, wander):
-    """Colored ICP's stand-in: the true relative pose, off by ``wander[(s, t)]`` on those edges."""
-
-    def icp(source, target, init, params, s=0, t=0):
-        T = np.linalg.inv(truth[t]) @ truth[s]
-        if (s, t) in wander:
-            T = wander[(s, t)] @ T
-        info = registration.reg.get_information_matrix_from_point_clouds(source, target, 0.006, T)
-        return Edge(s, t, T, info, 0.9, 0.002, True)
-
-    return icp
-
-
 def test_a_lone_disagreeing_edge_on_a_closed_turn_keeps_the_prior(monkeypatch):
     """One edge over agree_m whose loop residual (its own deviation) is under the residual bound
     (a D435i continuous session: 8.04 mm vs the 8 mm bounds, here 10 mm vs a 20 mm bound): the
     graph used to turn it into a jump at that view spread over the turn."""
-    views, truth = _views()
+    views, truth = turning_views()
     off = axis_rotation(np.zeros(3), np.array([0.0, 0.0, 1.0]), 2.0)
     off[0, 3] += 0.010
-    monkeypatch.setattr(registration, "colored_icp", _fake_icp(truth, {(4, 5): off}))
+    monkeypatch.setattr(registration, "colored_icp", fake_icp(truth, {(4, 5): off}))
     params = RegistrationParams(max_loop_residual_m=0.02)
     poses, edges = register_views(views, truth, params, closed=True)
     by_pair = {(e.source, e.target): e for e in edges}

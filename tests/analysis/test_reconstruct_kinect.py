@@ -13,14 +13,15 @@
 from __future__ import annotations
 
 import numpy as np
-import open3d as o3d
 import pytest
 
 from phenorig.analysis.deproject import CameraModel, DeprojectParams, deproject, flying_pixels
 from phenorig.analysis.reconstruct import registration
 from phenorig.analysis.reconstruct.pipeline import ReconstructParams
 from phenorig.analysis.reconstruct.axis import axis_rotation
-from phenorig.analysis.reconstruct.registration import Edge, RegistrationParams, loop_residual, prepare, register_views
+from phenorig.analysis.reconstruct.registration import RegistrationParams, loop_residual, register_views
+
+from registration_scenes import fake_icp, turning_views  # tests/analysis/registration_scenes.py
 
 
 def _cam(w=80, h=60):
@@ -62,36 +63,6 @@ def test_old_rule_is_still_selectable():
         ReconstructParams(edge_mode="bogus")
 
 
-def _views(n=12, seed=0):
-    """n views of a small asymmetric plant (two inclined strips, a stem) turning about the z axis."""
-    rng = np.random.default_rng(seed)
-    t = rng.uniform(0, 1, 600)
-    a = np.c_[0.08 * t, 0.01 * rng.uniform(-1, 1, 600), 0.03 + 0.08 * t]
-    b = np.c_[-0.05 * t, 0.008 * rng.uniform(-1, 1, 600), 0.05 + 0.06 * t]
-    stem = np.c_[rng.normal(0, 0.002, (300, 2)), rng.uniform(0, 0.1, 300)]
-    plant = np.vstack([a, b, stem])
-    truth = [axis_rotation(np.zeros(3), np.array([0.0, 0.0, 1.0]), -360.0 * i / n) for i in range(n)]
-    views = []
-    for T in truth:
-        inv = np.linalg.inv(T)
-        views.append(prepare(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(plant @ inv[:3, :3].T + inv[:3, 3])), 0.004))
-    return views, truth
-
-
-def _fake_icp(truth, wander):
-    """A stand-in for colored ICP that converges to the true relative pose, except on the ``wander``
-    edges, where it is off by the given 4x4 (sparse noisy views: ICP slides along a leaf)."""
-
-    def icp(source, target, init, params, s=0, t=0):
-        T = np.linalg.inv(truth[t]) @ truth[s]
-        if (s, t) in wander:
-            T = wander[(s, t)] @ T
-        info = registration.reg.get_information_matrix_from_point_clouds(source, target, 0.006, T)
-        return Edge(s, t, T, info, 0.9, 0.002, True)
-
-    return icp
-
-
 def _shift(dx, deg):
     T = axis_rotation(np.zeros(3), np.array([0.0, 0.0, 1.0]), deg)
     T[0, 3] += dx
@@ -99,9 +70,9 @@ def _shift(dx, deg):
 
 
 def test_icp_noise_that_does_not_close_the_loop_keeps_the_prior(monkeypatch):
-    views, truth = _views()
+    views, truth = turning_views()
     wander = {(3, 4): _shift(0.014, 2.0), (8, 9): _shift(-0.012, -3.0)}
-    monkeypatch.setattr(registration, "colored_icp", _fake_icp(truth, wander))
+    monkeypatch.setattr(registration, "colored_icp", fake_icp(truth, wander))
     poses, edges = register_views(views, truth, RegistrationParams(), closed=True)
     by_pair = {(e.source, e.target): e for e in edges}
     assert not by_pair[(3, 4)].agrees and not by_pair[(8, 9)].agrees
@@ -118,10 +89,10 @@ def test_icp_noise_that_does_not_close_the_loop_keeps_the_prior(monkeypatch):
 
 
 def test_a_slipped_stop_still_closes_the_loop_and_is_corrected(monkeypatch):
-    views, truth = _views(seed=1)
+    views, truth = turning_views(seed=1)
     prior = [T.copy() for T in truth]
     prior[5] = _shift(0.015, 0.0) @ prior[5]  # the pot sat 15 mm off at stop 5: its prior pose is wrong
-    monkeypatch.setattr(registration, "colored_icp", _fake_icp(truth, {}))
+    monkeypatch.setattr(registration, "colored_icp", fake_icp(truth, {}))
     poses, edges = register_views(views, prior, RegistrationParams(), closed=True)
     by_pair = {(e.source, e.target): e for e in edges}
     assert not by_pair[(4, 5)].agrees and not by_pair[(5, 6)].agrees
