@@ -7,11 +7,23 @@ Two sources, tried in this order by the pipeline:
    the relative rotations R_i R_0^T all turn about the table axis (their rotation vectors give its
    direction) and the board origin satisfies t_i = R_i0 (t_0 - p) + p for every axis point p, a
    linear least-squares problem (I - R_i0) p = t_i - R_i0 t_0.
-2. :func:`estimate_axis_from_data`: no calibration: the dominant plane of the first view whose normal
-   points up in the image (plate or soil) gives the direction, the centroid of what stands on it an
-   initial axis point; point-to-plane ICP between the first view and a few others (initialised by
-   the recorded angles, both rotation senses tried) gives relative rigid motions, and the same
-   screw-axis least squares as in 1. refines direction and point.
+2. :func:`estimate_axis_from_data`: no calibration. The recorded angles are exact (encoder, 0.03 deg
+   class), so only the axis is unknown: the normal of the dominant plane facing image-up (table,
+   plate or soil) in the first view is its first direction; then :func:`search_axis_point` finds
+   the axis that makes the first view, turned by each recorded angle about it, agree with three
+   other views in position AND colour: a coarse-to-fine grid over the point (2-D, both rotation
+   senses), over the tilt of the direction (the plane normal is 0.1-0.3 deg off: depth bias across
+   a grazing table), then the point again; the point is put at the plate's top surface (as the
+   ChArUco axis is) when the found plane is the table below. Why not ICP between views and a screw fit (what this
+   used to do): near the axis the scene is rotation-symmetric (plate disc, pot, turntable body)
+   while stereo edge artefacts are fixed to the camera, so point-to-plane ICP slides back towards
+   "no rotation" (initialised at the true 20 / 40 deg it ended at 2-6 deg); the fitted axis was
+   1-8 mm (up to 30 mm, run to run) off and up to 0.95 deg tilted on daemon-recorded demo stores,
+   and a view at angle theta is then shifted by 2 e sin(theta / 2) (hull volume +64 %, stem
+   diameter +127 % on the demo). Colour is what breaks the symmetry: the plate's print and the
+   plant turn about the true axis, the black pot agrees with itself anywhere (seed 003 registers
+   with colored ICP, Park et al. 2017, for the same reason); here colour only scores candidate
+   axes, the angles are never moved. Measured: 0.2-1.2 mm, < 0.25 deg off, 3-8 s (loaded host).
 
 ``TurntableAxis.direction`` is oriented so that a positive change of the recorded ``angle_deg``
 rotates the scene by +angle about it (right hand). ``up`` is the direction pointing away from the
@@ -31,7 +43,9 @@ from phenorig.analysis.errors import CalibrationError
 
 @dataclass(frozen=True)
 class TurntableAxis:
-    """Axis ``point`` and unit ``direction`` (colour camera frame, m), how found, and fit residual (m)."""
+    """Axis ``point`` and unit ``direction`` (colour camera frame, m), how found, and fit residual (m):
+    the screw fit's for ChArUco, the RMS distance of the agreeing points (< the search radius) for
+    the data axis."""
 
     point: np.ndarray
     direction: np.ndarray
@@ -233,82 +247,222 @@ def _near_line(cloud: o3d.geometry.PointCloud, point: np.ndarray, direction: np.
     return cloud.select_by_index(np.flatnonzero(np.linalg.norm(off, axis=1) <= radius).tolist())
 
 
-def _agreement(src: o3d.geometry.PointCloud, dst: o3d.geometry.PointCloud, T: np.ndarray, radius: float) -> float:
-    """Fraction of ``src`` points (moved by T) with a ``dst`` point within ``radius`` of similar colour."""
+@dataclass(frozen=True)
+class AxisSearchParams:
+    """Knobs of :func:`search_axis_point` (the data axis).
+
+    ``pair_range_deg``: the views compared with view 0, by recorded angle from it. Below ~15 deg a
+    wrong axis point moves view 0 by only 2 e sin(theta / 2) < 0.26 e (too little to see); above
+    ~90 deg the camera sees the other side of the plant and the views share little but the plate.
+    ``radius_m`` / ``color_tolerance``: a point agrees when a point of the other view lies within
+    the radius (the D435i's ~2-4 mm depth noise at 0.7 m) with every RGB channel within the
+    tolerance (the black pot agrees everywhere, the plate's print and the plant only about the
+    true axis). ``steps_m``: the coarse-to-fine grid spacings; a 5 x 5 grid per level, so the
+    search reaches sum(2 * steps) ~ 12 cm from the first guess and ends at the last step.
+    ``min_agreement``: below it the views do not show one scene turned by the recorded angles.
+    """
+
+    search_voxel_m: float = 0.003
+    pair_range_deg: tuple[float, float] = (15.0, 90.0)
+    radius_m: float = 0.004
+    color_tolerance: float = 0.12
+    max_points: int = 6000
+    steps_m: tuple[float, ...] = (0.032, 0.016, 0.008, 0.004, 0.002, 0.001, 0.0005)
+    min_agreement: float = 0.2
+    min_points: int = 200
+    tilt_steps_rad: tuple[float, ...] = (0.008, 0.004, 0.002, 0.001, 0.0005)
+
+    def __post_init__(self) -> None:
+        if not self.steps_m or min(self.steps_m) <= 0 or self.radius_m <= 0 or self.search_voxel_m <= 0:
+            msg = f"AxisSearchParams: steps_m, radius_m and search_voxel_m must be > 0, got {self}"
+            raise CalibrationError(msg)
+        if not 0.0 <= self.min_agreement <= 1.0 or not 0.0 <= self.pair_range_deg[0] < self.pair_range_deg[1] <= 180.0:
+            msg = f"AxisSearchParams: min_agreement must be in [0, 1] and pair_range_deg ascending in [0, 180], got {self}"
+            raise CalibrationError(msg)
+
+
+def _pair_views(angles_deg: list[float], pair_range: tuple[float, float], n: int) -> list[int]:
+    """Up to ``n`` views j whose angle from view 0 lies in ``pair_range`` (wrapped to +-180 deg),
+    spread over that range; if none does, the best-conditioned of the others (5-175 deg)."""
+    wrapped = [abs((a - angles_deg[0] + 180.0) % 360.0 - 180.0) for a in angles_deg]
+    span = [j for j in range(1, len(angles_deg)) if pair_range[0] <= wrapped[j] <= pair_range[1]]
+    if not span:
+        span = sorted((j for j in range(1, len(angles_deg)) if 5.0 <= wrapped[j] <= 175.0), key=lambda j: abs(wrapped[j] - 60.0))
+        return span[:n]
+    span.sort(key=lambda j: wrapped[j])
+    if len(span) <= n:
+        return span
+    return [span[int(round(k))] for k in np.linspace(0, len(span) - 1, n)]
+
+
+def search_axis_point(
+    views: list[o3d.geometry.PointCloud],
+    dtheta_deg: list[float],
+    direction: np.ndarray,
+    start: np.ndarray,
+    params: AxisSearchParams = AxisSearchParams(),
+) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """The axis (point, oriented direction) that makes ``views[0]``, turned by each recorded
+    ``dtheta_deg[k]`` about it, agree best with ``views[k + 1]``; ``direction`` is the first guess
+    (the plane normal, either sign) and ``start`` a first point.
+
+    A point e off the axis moves every turned point by 2 e sin(theta / 2), so the agreement
+    (fraction of points of view 0 with a same-coloured point of view k within ``radius_m``,
+    averaged over the views) peaks at the true axis. Coarse to fine: the point in the plane normal
+    to the direction on a 5 x 5 grid per ``steps_m`` level, both rotation senses on the coarsest
+    (a pot on a plate matches in both; the plant and the print only in one), then on a 3 x 3 grid
+    the tilt of the direction about the middle of what turns (``tilt_steps_rad``) and the point
+    again at the steps <= 2 mm.
+    Returns (point, direction oriented so that +dtheta turns right-handed about it, agreement in
+    [0, 1], RMS distance m of the agreeing points).
+    """
     from scipy.spatial import cKDTree
 
-    p = np.asarray(src.points) @ T[:3, :3].T + T[:3, 3]
-    d, idx = cKDTree(np.asarray(dst.points)).query(p, distance_upper_bound=radius, workers=-1)
-    hit = np.isfinite(d)
-    if src.has_colors() and dst.has_colors():
-        cs, cd = np.asarray(src.colors), np.asarray(dst.colors)
-        hit[hit] = np.abs(cs[hit] - cd[idx[hit]]).max(axis=1) < 0.12
-    return float(hit.mean()) if len(hit) else 0.0
+    d = np.asarray(direction, float) / np.linalg.norm(direction)
+    e1 = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(d, e1)
+    src = np.asarray(views[0].points)
+    colored = all(v.has_colors() for v in views)
+    scol = np.asarray(views[0].colors) if colored else None
+    if len(src) > params.max_points:
+        k = np.random.default_rng(0).choice(len(src), params.max_points, replace=False)
+        src = src[k]
+        scol = scol[k] if scol is not None else None
+    targets = [(cKDTree(np.asarray(v.points)), np.asarray(v.colors) if colored else None) for v in views[1:]]
 
+    def agreement(p: np.ndarray, axis_dir: np.ndarray, full: bool = False) -> tuple[float, float]:
+        frac, sq, n = 0.0, 0.0, 0
+        for (tree, col), dth in zip(targets, dtheta_deg, strict=True):
+            T = axis_rotation(p, axis_dir, dth)
+            dist, idx = tree.query(src @ T[:3, :3].T + T[:3, 3], distance_upper_bound=params.radius_m, workers=-1)
+            hit = np.isfinite(dist)
+            if col is not None and scol is not None:
+                hit[hit] = np.abs(scol[hit] - col[idx[hit]]).max(axis=1) < params.color_tolerance
+            frac += float(hit.mean())
+            if full:
+                sq, n = sq + float(np.sum(dist[hit] ** 2)), n + int(hit.sum())
+        return frac / len(targets), (float(np.sqrt(sq / n)) if n else float("nan"))
 
-def _rotation_sense(view: Any, angles_deg: list[float], c0: np.ndarray, n0: np.ndarray,
-                    radius: float, js: list[int]) -> float:
-    """+1 or -1: which sense of rotation about ``n0`` maps view 0 onto the views ``js`` best."""
-    score = {1.0: 0.0, -1.0: 0.0}
-    for j in js[:3]:
-        for sgn in score:
-            score[sgn] += _agreement(view(0), view(j), axis_rotation(c0, sgn * n0, angles_deg[j] - angles_deg[0]), radius)
-    return max(score, key=lambda k: score[k])
+    grid = [(a, b) for a in range(-2, 3) for b in range(-2, 3)]
+    start = np.asarray(start, float)
+    # the coarsest level for both senses; the better one is refined
+    score, d, p = max(
+        ((agreement(c, sgn * d)[0], sgn * d, c) for sgn in (1.0, -1.0)
+         for c in (start + params.steps_m[0] * (a * e1 + b * e2) for a, b in grid)),
+        key=lambda t: t[0],
+    )
+
+    # the refinements after the first search start near the optimum: a 3 x 3 grid is enough there
+    near = [(a, b) for a in range(-1, 2) for b in range(-1, 2) if (a, b) != (0, 0)]
+
+    def refine_point(p: np.ndarray, score: float, steps: tuple[float, ...], pattern: list[tuple[int, int]]) -> tuple[np.ndarray, float]:
+        for step in steps:
+            cand = [p + step * (a * e1 + b * e2) for a, b in pattern]
+            sc = [agreement(c, d)[0] for c in cand]
+            k = int(np.argmax(sc))
+            if sc[k] > score:
+                p, score = cand[k], sc[k]
+        return p, score
+
+    p, score = refine_point(p, score, params.steps_m[1:], [g for g in grid if g != (0, 0)])
+    if params.tilt_steps_rad:
+        # the plane normal is a few 0.1 deg off (depth bias across a grazing table); tilt the axis
+        # about the middle of what turns, where a tilt does not move the points at that height
+        pivot = p + float(np.mean((src - p) @ d)) * d
+        for step in params.tilt_steps_rad:
+            cand = [d + step * (a * e1 + b * e2) for a, b in near]
+            cand = [c / np.linalg.norm(c) for c in cand]
+            sc = [agreement(pivot, c)[0] for c in cand]
+            k = int(np.argmax(sc))
+            if sc[k] > score:
+                d, score = cand[k], sc[k]
+        p = pivot
+        e1 = np.cross(d, e2)
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(d, e1)
+        p, score = refine_point(p, score, tuple(s for s in params.steps_m if s <= 0.002), near)
+    score, rms = agreement(p, d, full=True)
+    return p, d, score, rms
 
 
 def estimate_axis_from_data(
     clouds: list[o3d.geometry.PointCloud],
     angles_deg: list[float],
     voxel: float = 0.006,
-    max_pairs: int = 6,
+    max_pairs: int = 3,
     crop_radius_m: float = 0.4,
     min_height_m: float = 0.01,
+    params: AxisSearchParams = AxisSearchParams(),
 ) -> TurntableAxis:
-    """Axis from the views themselves (see module doc). ``clouds`` are the views (colour camera
-    frame); only the few used here are down-sampled to ``voxel`` (with normals)."""
-    from phenorig.analysis.reconstruct.registration import prepare
+    """Axis from the views themselves and their recorded angles (see module doc, source 2).
 
-    reg = o3d.pipelines.registration
-    if len(clouds) < 3:
-        msg = f"axis estimate needs >= 3 views, got {len(clouds)}"
+    ``clouds`` are the views (colour camera frame, coloured); the plane is found in view 0
+    down-sampled to ``voxel``; view 0 and ``max_pairs`` others in ``params.pair_range_deg`` of it
+    are cropped to ``crop_radius_m`` about the first guess and to more than ``min_height_m`` above
+    the plane (the table does not turn), down-sampled to ``params.search_voxel_m`` and compared.
+
+    Raises CalibrationError when there are < 3 views, no plane faces up in view 0, no view lies
+    5-175 deg from view 0, too little stands on the plane, or the views do not agree under the
+    recorded angles (then: check the turntable's angle stream, or record a ChArUco calibration).
+    """
+    if len(clouds) < 3 or len(angles_deg) != len(clouds):
+        msg = (f"axis estimate from the data needs >= 3 views with one recorded angle each, got {len(clouds)} views and "
+               f"{len(angles_deg)} angles; record more turntable stops or a ChArUco calibration session")
         raise CalibrationError(msg)
-    # the guess from the first view; then only what is near the guessed axis is registered (the
-    # far table and the room would only slow ICP down)
     n0, c0, foot = initial_axis_guess(np.asarray(clouds[0].voxel_down_sample(voxel).points))
-    cache: dict[int, o3d.geometry.PointCloud] = {}
+    js = _pair_views(list(angles_deg), params.pair_range_deg, max(1, max_pairs))
+    if not js:
+        msg = ("axis estimate from the data: no view is 5-175 deg from the first (the turntable did not turn); "
+               "check the turntable angle stream or record a ChArUco calibration session")
+        raise CalibrationError(msg)
 
     def view(i: int) -> o3d.geometry.PointCloud:
-        # what stands on the plane near the axis: the table below does not turn and would pull
-        # every ICP towards "no rotation"
-        if i not in cache:
-            near = _near_line(clouds[i], c0, n0, crop_radius_m)
-            h = (np.asarray(near.points) - foot) @ n0
-            cache[i] = prepare(near.select_by_index(np.flatnonzero(h > min_height_m).tolist()), voxel)
-        return cache[i]
+        # what stands on the plane near the guessed axis: the table does not turn
+        near = _near_line(clouds[i], c0, n0, crop_radius_m)
+        h = (np.asarray(near.points) - foot) @ n0
+        return near.select_by_index(np.flatnonzero(h > min_height_m).tolist()).voxel_down_sample(params.search_voxel_m)
 
-    # pairs (0, j) at growing angle: small angles for a safe start, larger ones for conditioning
-    span = [j for j in range(1, len(clouds)) if 5 <= abs(angles_deg[j] - angles_deg[0]) <= 60]
-    js = span[:: max(1, len(span) // max_pairs)][:max_pairs] or [1, 2]
-    # the sense of rotation: a pot on a plate is nearly rotation-symmetric, so geometry alone
-    # matches both senses; the plant and the plate's texture only match in the right one
-    sense = _rotation_sense(view, angles_deg, c0, n0, 2 * voxel, js)
-    rel, dth = [], []
-    for j in js:
-        dtheta = angles_deg[j] - angles_deg[0]
-        init = axis_rotation(c0, sense * n0, dtheta)  # motion of the scene from view 0 to view j
-        res = reg.registration_icp(
-            view(0), view(j), 3 * voxel, init, reg.TransformationEstimationPointToPlane(),
-            reg.ICPConvergenceCriteria(max_iteration=30),
-        )
-        if res.fitness > 0.3:
-            rel.append(np.asarray(res.transformation))
-            dth.append(dtheta)
-    if len(rel) < 2:
-        msg = "could not estimate the turntable axis from the data (views do not overlap); record a ChArUco calibration session"
+    views = [view(i) for i in (0, *js)]
+    if min(len(v.points) for v in views) < params.min_points:
+        msg = (f"axis estimate from the data: only {min(len(v.points) for v in views)} points stand on the plane within "
+               f"{crop_radius_m} m of the guessed axis (need >= {params.min_points}); put the plant on the turntable in "
+               "view, or record a ChArUco calibration session")
         raise CalibrationError(msg)
-    p, d, resid = screw_axis(rel, dth)
-    if np.degrees(np.arccos(min(1.0, abs(d @ n0)))) > 20:
-        # ICP drifted (a bare, symmetric scene): keep the plane normal, the screw fit's point
-        d = (sense or 1.0) * n0
-    p = p + ((foot - p) @ d) * d  # slide along the axis to the plate / soil plane
-    return TurntableAxis(point=p, direction=d, source="data", residual_m=resid, n_views=len(rel) + 1)
+    start = c0 - ((c0 - foot) @ n0) * n0  # the first guess, on the plane
+    dth = [float(angles_deg[j] - angles_deg[0]) for j in js]
+    p, d, score, rms = search_axis_point(views, dth, n0, start, params)
+    if score < params.min_agreement:
+        msg = (f"axis estimate from the data failed: the views agree at {score:.2f} < {params.min_agreement} under the "
+               "recorded angles about any axis searched; check the turntable's angle stream (units, sign, timing) "
+               "or record a ChArUco calibration session")
+        raise CalibrationError(msg)
+    # the point at the plate's top surface, like the ChArUco axis (the pipeline crops and levels
+    # from there). The found plane may be the table below, which does not turn: it reaches past the
+    # crop radius all round, where a plate (or the soil) ends at its rim.
+    up = d if d @ n0 > 0 else -d
+    p = p + ((foot - p) @ up) * up
+    rel = np.asarray(clouds[0].voxel_down_sample(voxel).points) - p
+    h = rel @ up
+    r = np.linalg.norm(rel - np.outer(h, up), axis=1)[np.abs(h) < 0.004]
+    if len(r) and float(np.quantile(r, 0.98)) > 0.9 * crop_radius_m:
+        p = p + _turning_plane_height(views[0], foot, up) * up
+    return TurntableAxis(point=p, direction=d, source="data", residual_m=rms, n_views=len(js) + 1)
+
+
+def _turning_plane_height(view: o3d.geometry.PointCloud, foot: np.ndarray, up: np.ndarray,
+                          threshold_m: float = 0.003, min_fraction: float = 0.1) -> float:
+    """Height above ``foot`` of the lowest large plane normal to ``up`` among what stands on the
+    found plane (the plate's top when the found plane is the table; 0 when there is none, i.e.
+    the found plane is the plate or the soil itself)."""
+    o3d.utility.random.seed(0)
+    rest, heights = view, []
+    for _ in range(3):
+        if len(rest.points) < 100:
+            break
+        model, inl = rest.segment_plane(threshold_m, 3, 300)
+        n = np.asarray(model[:3], float) / np.linalg.norm(model[:3])
+        if abs(n @ up) > np.cos(np.radians(5.0)) and len(inl) >= min_fraction * len(view.points):
+            heights.append(float(np.median((np.asarray(rest.points)[inl] - foot) @ up)))
+        rest = rest.select_by_index(inl, invert=True)
+    return min(heights) if heights else 0.0
