@@ -34,7 +34,7 @@ import numpy as np
 import open3d as o3d
 
 from phenorig.analysis.errors import CalibrationError
-from phenorig.analysis.reconstruct.axis import CharucoBoard, estimate_axis_from_data
+from phenorig.analysis.reconstruct.axis import estimate_axis_from_data
 from phenorig.analysis.reconstruct.continuous import ContinuousParams
 from phenorig.analysis.reconstruct.pipeline import (
     ReconstructParams,
@@ -49,7 +49,6 @@ from phenorig.analysis.reconstruct.turntable import crop_cylinder, initial_poses
 from phenorig.analysis.filters._util import select
 from phenorig.analysis.store_io import open_session
 from phenorig.sim.scoring import analysis_to_sim, score, truth_scene
-from phenorig.store import SessionReader
 
 
 def session_dir(sensor: str, kind: str) -> str:
@@ -108,18 +107,16 @@ def main() -> int:
         rep = res.report
         fi = rep["views"][rep["views_used"][0]]["frame_index"]
         ours = score(np.asarray(res.cloud.points), analysis_to_sim(store, fi, res.view_poses[0]), scene)
-        # the same session with the axis from the plate's ChArUco board (the rig config's board spec;
-        # the simulator records it with its truth)
-        ch = SessionReader(store).stream(f"cameras/{sensor}").attrs["sim_truth"]["charuco"]
-        board = CharucoBoard(ch["squares"], ch["squares"], ch["square_m"], ch["marker_m"], ch["dictionary"])
+        # the same session with the axis from the data alone (ReconstructParams.axis = "data"): a rig
+        # without a board on its plate; "ours" uses the board the store's config states
         t1 = time.perf_counter()
         try:
-            res_c = reconstruct_session(store, dataclasses.replace(params, calibration_store=str(store), charuco=board))
-            fi_c = res_c.report["views"][res_c.report["views_used"][0]]["frame_index"]
-            charuco = {**score(np.asarray(res_c.cloud.points), analysis_to_sim(store, fi_c, res_c.view_poses[0]), scene),
-                       "seconds": round(time.perf_counter() - t1, 2), "axis_residual_mm": res_c.report["axis"]["residual_m"] * 1e3}
+            res_d = reconstruct_session(store, dataclasses.replace(params, axis="data"))
+            fi_d = res_d.report["views"][res_d.report["views_used"][0]]["frame_index"]
+            data_axis = {**score(np.asarray(res_d.cloud.points), analysis_to_sim(store, fi_d, res_d.view_poses[0]), scene),
+                         "seconds": round(time.perf_counter() - t1, 2), "axis_source": res_d.report["axis"].get("source")}
         except CalibrationError as exc:
-            charuco = {"error": str(exc)}
+            data_axis = {"error": str(exc)}
         stream_variant = None
         if "continuous" in rep:
             # the daemon's layout: angles only from the 10 Hz turntable stream, interpolated per frame
@@ -141,7 +138,8 @@ def main() -> int:
                      "views_rejected": rep["views_rejected"], "median_view_fitness": float(np.median([f for f in fit if f is not None])),
                      "median_view_inlier_rmse_mm": float(np.median([r for r in rmse if r is not None]) * 1e3),
                      "timings_s": rep["timings_s"]},
-            "ours_charuco_axis": charuco,
+            "ours_axis": rep["axis"].get("source"),
+            "ours_data_axis": data_axis,
             "ours_angles_from_turntable_stream": stream_variant,
             "reference_icp_chain": {**ref, "seconds": round(ref_s, 2)},
             "ratio_median_distance": ours["median_mm"] / ref["median_mm"],
@@ -162,11 +160,11 @@ def main() -> int:
             sv = stream_variant
             print(f"  {sensor} with angles from the turntable stream (daemon layout): median {sv['median_mm']:.2f} mm "
                   f"(p90 {sv['p90_mm']:.2f}) in {sv['seconds']:.1f} s ({sv['cpu_seconds']:.1f} s CPU)")
-        if "median_mm" in charuco:
-            print(f"  {sensor} with the ChArUco axis: median {charuco['median_mm']:.2f} mm (p90 {charuco['p90_mm']:.2f}), "
-                  f"axis residual {charuco['axis_residual_mm']:.2f} mm, {charuco['seconds']:.1f} s")
+        if "median_mm" in data_axis:
+            print(f"  {sensor} ours with the axis from the data (no board; ours above: {out[sensor]['ours_axis']}): median "
+                  f"{data_axis['median_mm']:.2f} mm (p90 {data_axis['p90_mm']:.2f}), {data_axis['seconds']:.1f} s")
         else:
-            print(f"  {sensor} with the ChArUco axis: {charuco['error']}")
+            print(f"  {sensor} ours with the axis from the data: {data_axis['error']}")
     peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
     out["peak_rss_gb"] = round(peak_gb, 3)
     print(f"peak RSS {peak_gb:.2f} GB (whole benchmark process)")

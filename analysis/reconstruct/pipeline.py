@@ -68,6 +68,9 @@ class ReconstructParams:
     camera: str | None = None
     calibration_store: str | None = None  # a ChArUco calibration session of the plate
     charuco: CharucoBoard | None = None  # None: from the calibration session's / this session's config
+    # "auto": a calibration session, else the plate's board when one is known, else the data;
+    # "data": the data alone (a board hidden under leaves, or a check of the board's axis)
+    axis: str = "auto"
     stride: int | None = None  # None: auto_stride() from the depth camera's focal length
     stride_spacing_m: float = 0.0025  # auto stride: the coarsest pixel step whose spacing at 0.75 m stays below this
     depth_range_m: tuple[float, float] = (0.2, 1.6)
@@ -109,6 +112,9 @@ class ReconstructParams:
             raise ValueError(msg)
         if self.min_views < 2:
             msg = f"min_views must be >= 2, got {self.min_views}"
+            raise ValueError(msg)
+        if self.axis not in ("auto", "data"):
+            msg = f"axis {self.axis!r} is not one of auto, data"
             raise ValueError(msg)
         if self.edge_mode not in (*EDGE_MODES, "auto"):
             msg = f"edge_mode {self.edge_mode!r} is not one of auto, {', '.join(EDGE_MODES)}"
@@ -428,7 +434,9 @@ def _turntable(sess: Session, params: ReconstructParams, report: dict[str, Any],
     angles = np.asarray(sess.angles_deg, float)
     clouds, infos = _read_views(sess, list(range(len(sess))), params, timer)
     rp = params.registration
-    if params.calibration_store:
+    if params.axis == "data":
+        axis = estimate_axis_from_data(clouds, list(angles), voxel=0.006)
+    elif params.calibration_store:
         axis = _charuco_axis(params.calibration_store, params)
     elif params.charuco is not None or _board_from_config(sess.config) is not None:
         # the plate's board is in view in the session itself: try it, else fall back to the data

@@ -22,6 +22,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--calibration", default=None, metavar="STORE", help="ChArUco turntable calibration session")
     parser.add_argument("--charuco", default=None, metavar="NX,NY,SQUARE_M,MARKER_M,DICT",
                         help="plate board, e.g. 8,8,0.05,0.037,DICT_4X4_50 (default: from the calibration session's config)")
+    parser.add_argument("--axis", choices=("auto", "data"), default="auto",
+                        help="turntable axis: auto (calibration session, else the plate's board when known, else the data) or data")
     parser.add_argument("--stride", type=int, default=None, help="deproject every Nth pixel (default: from the depth focal length, 2 at 1280x720, 1 for Kinect v2 / 640x480)")
     parser.add_argument("--voxel", type=float, default=None, help="output voxel size in m (default 0.001, seed 003)")
     parser.add_argument("--reg-voxel", type=float, default=None, help="registration voxel in m (default 0.004)")
@@ -64,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
         "camera": args.camera,
         "calibration_store": args.calibration,
         "charuco": _board(args.charuco),
+        "axis": args.axis,
         "stride": args.stride,
         "output_voxel_m": args.voxel,
         "color_filter": args.color_filter,

@@ -42,10 +42,16 @@ def _off_axis_mm(point, p, d):
 
 
 @pytest.fixture(scope="module")
-def sim_views(tmp_path_factory):
+def sim_store(tmp_path_factory):
     spec = parse_spec({"rig": {"kind": "turntable", "views": 12, "resolution": [640, 480], "seed": 5},
                        "plants": [{"id": "A1", "species": "maize", "leaves": 4}]})
     [store] = write_session_store(spec, tmp_path_factory.mktemp("axis") / "sim")
+    return store
+
+
+@pytest.fixture(scope="module")
+def sim_views(sim_store):
+    store = sim_store
     sess = open_session(store, turntable_step_deg=30.0)
     clouds, _ = _read_views(sess, list(range(len(sess))), ReconstructParams(turntable_step_deg=30.0), _Timer())
     return clouds, [float(a) for a in sess.angles_deg], _true_axis(store)
@@ -123,3 +129,15 @@ def test_views_that_do_not_turn_by_the_recorded_angles_are_refused():
         views.append(pc)
     with pytest.raises(CalibrationError, match="views agree at"):
         estimate_axis_from_data(views, [0.0, 30.0, 60.0], params=AxisSearchParams(min_agreement=0.2))
+
+
+def test_reconstruct_axis_data_ignores_the_board_the_config_states(sim_store, tmp_path):
+    """``phenorig reconstruct --axis data``: the simulated store's config states the plate's board
+    (as a rig config would), and the option still takes the axis from the data."""
+    from phenorig.cli import main
+
+    assert main(["reconstruct", str(sim_store), "--out", str(tmp_path / "r"), "--axis", "data"]) == 0
+    report = json.loads(next((tmp_path / "r").glob("*.json")).read_text())
+    assert report["axis"]["source"] == "data"
+    with pytest.raises(ValueError, match="axis 'board' is not one of auto, data"):
+        ReconstructParams(axis="board")
