@@ -27,8 +27,8 @@ always) separate Euclidean clusters. So the default ``method="stem_cylinder"``:
 5. clusters too small to be a leaf (or, maize, reaching less than ``min_leaf_reach_m`` out beyond the
    stem zone: a leaf base cut off by a gap of a sparse ToF cloud, a piece of the whorl) go to the
    nearest leaf when touching one (seed 002 recovery);
-6. leaves are numbered bottom-up by insertion height: the leaf's base strip followed back to the
-   stem surface (maize), the z of the leaf point nearest the axis (sugar beet).
+6. leaves are numbered bottom-up by insertion height: the lowest height at which the blade leaves
+   the stem zone (maize), the z of the leaf point nearest the axis (sugar beet).
 
 ``method="region_growing"`` runs seed 002's pipeline unchanged (region growing + recovery on the
 whole plant, the stem being the region nearest the axis) for comparison on the benchmark.
@@ -99,6 +99,7 @@ class OrganParams:
     attach_reach_m: float = 0.006  # a cluster's points this far beyond the stem shell are its attachments
     min_attachment_points: int = 5
     split_min_fraction: float = 0.2  # a region-growing split keeps regions at least this share of the cluster
+    insertion_band_m: float = 0.002  # maize: a leaf's insertion is its lowest voxel this close to the stem zone edge
     region_growing: RegionGrowingParams = field(default_factory=RegionGrowingParams)
 
 
@@ -285,7 +286,7 @@ def segment_organs(points: np.ndarray, params: OrganParams = OrganParams()) -> O
     else:
         msg = f"unknown organ segmentation method {params.method!r}; use 'stem_cylinder' or 'region_growing'"
         raise SegmentationError(msg)
-    vlab, insertions = _order_leaves(v, vlab, stem, params.species)
+    vlab, insertions = _order_leaves(v, vlab, stem, params.species, params)
     labels = vlab[vx.inverse]
     return OrganSegmentation(
         labels=labels,
@@ -526,37 +527,38 @@ def _labels_region_growing(v: np.ndarray, above: np.ndarray, stem: Stem, params:
     return lab
 
 
-def _insertion_z(p: np.ndarray, dist: np.ndarray, r: np.ndarray, species: str, reach_m: float = 0.012) -> float:
-    """Height where a leaf meets the stem. The points nearest the axis lie at the edge of the stem
-    zone, not on the stem: a maize blade leaves its node rising outward, so the voxel nearest the
-    axis sits a few mm to cm above the node. The leaf's base strip (points within ``reach_m`` of that
-    edge) is fitted as a line z(d) in the axial plane and followed back to the stem surface; a strip
-    that does not rise outward keeps the height of its nearest point."""
+def _insertion_z(p: np.ndarray, dist: np.ndarray, r: np.ndarray, species: str, edge_m: float = 0.0, band_m: float = 0.002) -> float:
+    """Height where a leaf meets the stem: maize, the lowest height at which the blade leaves the stem
+    zone (the shell of radius ``r + edge_m`` around the axis); sugar beet, the z of the leaf point
+    nearest the axis.
+
+    A maize blade leaves its node tangent to the stem and rising 18-45 deg from vertical (sim/plants/
+    maize.py; the sheath wraps the stem), so within the depth noise it runs along the stem shell for
+    1-2 cm above the node before it leaves it. The voxel nearest the axis then lies anywhere on that
+    strip (most often high on it, where the stem tapers), 5-16 mm above the node; the youngest leaf,
+    rising from the whorl almost vertically, the most. The node is where the strip starts: the lowest
+    leaf voxel within ``band_m`` of the zone edge (the cluster was cut at that edge, so its points
+    there are where the blade crosses it). Leaf voxels carry the cloud's noise but no stray points of
+    the stem (those are inside the zone), so the lowest is a robust low end, not an outlier."""
     j = int(np.argmin(dist))
     z_near = float(p[j, 2])
     if species != "maize":
         return z_near
-    m = dist < dist[j] + reach_m
-    if m.sum() < 10:
+    near = dist - r < edge_m + band_m
+    if near.sum() < 3:
         return z_near
-    d, z = dist[m], p[m, 2]
-    a = np.c_[d - dist[j], np.ones(m.sum())]
-    (slope, _), *_ = np.linalg.lstsq(a, z, rcond=None)
-    if not np.isfinite(slope) or slope <= 0:
-        return z_near
-    back = float(dist[j] - r[j])  # horizontal way back to the stem surface
-    z_node = z_near - slope * back
-    return float(np.clip(z_node, max(0.0, z_near - 3 * back), z_near))
+    return float(np.min(p[near, 2]))
 
 
-def _order_leaves(v: np.ndarray, lab: np.ndarray, stem: Stem, species: str = "maize") -> tuple[np.ndarray, list[float]]:
+def _order_leaves(v: np.ndarray, lab: np.ndarray, stem: Stem, species: str = "maize", params: OrganParams = OrganParams()) -> tuple[np.ndarray, list[float]]:
     """Renumber leaves bottom-up by insertion height (:func:`_insertion_z`)."""
     ids = [k for k in np.unique(lab) if k >= 2]
     ins = []
     dist, r = _stem_frame(v, stem)
+    edge = stem.surface_tolerance_m + params.stem_margin_m
     for k in ids:
         sel = np.flatnonzero(lab == k)
-        ins.append(_insertion_z(v[sel], dist[sel], r[sel], species))
+        ins.append(_insertion_z(v[sel], dist[sel], r[sel], species, edge, params.insertion_band_m))
     order = np.argsort(ins, kind="stable")
     out = lab.copy()
     for rank, j in enumerate(order):
