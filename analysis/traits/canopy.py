@@ -24,6 +24,9 @@ class CanopyParams:
     edge_spacings: float = 0.5  # dilate the closed mask by this many spacings (boundary samples lie inside the true edge)
     slab_m: float = 0.005  # projected_area_outlines: stem / crown footprint as one disc per height slab
     slab_min_points: int = 20
+    # maize: hull, breadth and max canopy area take each leaf margin averaged over this many
+    # successive cross-sections (:func:`smooth_outline`); 0 or 1 keeps the raw chord ends
+    hull_smooth_slices: int = 3
 
 
 def _hull2d(xy: np.ndarray) -> np.ndarray:
@@ -225,6 +228,31 @@ def slab_discs(points: np.ndarray, slab_m: float, min_points: int) -> list[tuple
         c = np.median(sel[:, :2], axis=0)
         r = float(np.median(np.linalg.norm(sel[:, :2] - c, axis=1)))
         out.append((float(c[0]), float(c[1]), r))
+    return out
+
+
+def smooth_outline(outline: np.ndarray, slices: int) -> np.ndarray:
+    """A leaf outline ``(S, 2, 3)`` with both margins averaged over ``slices`` successive
+    cross-sections (the window shrinks at the ends; NaN rows and the final tip row are kept).
+
+    Why: the hull and the extents are maxima over the margins, and each cross-section's chord ends
+    carry the noise of its own width and centre estimate, so the maximum over a blade's slices is
+    biased outward (extreme-value bias). On the maize benchmark (``bench/accuracy.py --mode clouds``,
+    20 plants per sensor) the raw chord ends gave a convex hull +3.5 % (D435i) / +4.7 % (Kinect v2)
+    too large; three 5 mm slices take it to +0.1 % / +0.1 % (MAPE 5.6 -> 3.6 %, 5.4 -> 2.5 %).
+    Sugar-beet blades are broad and round: averaging cuts their corners (hull -4.7 % on the D435i),
+    so :func:`phenorig.analysis.traits.plant.measure_plant` applies this to maize only."""
+    out = np.array(outline, dtype=np.float64, copy=True)
+    h = int(slices) // 2
+    if h <= 0 or len(out) < 4:
+        return out
+    body = out[:-1]  # the last row is the tip point, twice
+    ok = np.flatnonzero(np.isfinite(body).all(axis=(1, 2)))
+    if len(ok) < 3:
+        return out
+    v = body[ok]
+    body[ok] = np.array([v[max(i - h, 0) : i + h + 1].mean(axis=0) for i in range(len(v))])
+    out[:-1] = body
     return out
 
 

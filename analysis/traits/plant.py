@@ -24,6 +24,7 @@ from phenorig.analysis.traits.canopy import (
     max_canopy_area,
     projected_area,
     projected_area_outlines,
+    smooth_outline,
 )
 from phenorig.analysis.traits.height import HeightParams, height_sphere, height_zrange, plant_height
 from phenorig.analysis.traits.leaf import LeafParams, LeafTraits, leaf_traits
@@ -96,20 +97,23 @@ def _canopy(out: PlantTraits, plant_pts: np.ndarray, stem_pts: np.ndarray, param
     if not out.leaves:
         return
     outlines = [lt.outline for lt in out.leaves]
+    smooth = params.canopy.hull_smooth_slices if params.species == "maize" else 0
+    hull_outlines = [smooth_outline(o, smooth) for o in outlines] if smooth > 1 else outlines
     seg = out.segmentation
     if seg is not None and params.species == "maize" and len(seg.stem.slabs) > 1:
         # the stem as its fitted rings (noise-free), like the leaves as their outlines
         sl = stem_rings(seg.stem.slabs, out.stem_diameter_m)
         ang = np.linspace(0, 2 * np.pi, 24, endpoint=False)
         rings = np.concatenate([np.c_[c[1] + c[3] * np.cos(ang), c[2] + c[3] * np.sin(ang), np.full(24, c[0])] for c in sl])
-        model_pts = canopy_from_outlines(outlines, rings)
+        model_pts = canopy_from_outlines(hull_outlines, rings)
     else:
-        model_pts = canopy_from_outlines(outlines, stem_pts)
+        model_pts = canopy_from_outlines(hull_outlines, stem_pts)
     for name, fn in point_based.items():
         r = attempt(name, lambda fn=fn: fn(model_pts))
         if r is not None:
             setattr(out, name, r[0])
-            prov[name] = {**r[1], "points": "leaf outlines + stem", "alternatives": {"point_cloud": alt.get(name)}}
+            prov[name] = {**r[1], "points": "leaf outlines + stem", "outline_smooth_slices": smooth if smooth > 1 else 0,
+                          "alternatives": {"point_cloud": alt.get(name)}}
     r = attempt("projected_area_m2", lambda: projected_area_outlines(outlines, stem_pts, params.canopy))
     if r is not None:
         out.projected_area_m2 = r[0]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from phenorig.analysis.errors import TraitError
-from phenorig.analysis.traits.canopy import canopy_breadth, convex_hull_volume, max_canopy_area, projected_area
+from phenorig.analysis.traits.canopy import canopy_breadth, convex_hull_volume, max_canopy_area, projected_area, smooth_outline
 from phenorig.analysis.traits.height import HeightParams, height_soil_plane, height_sphere, height_zrange, plant_height
 from phenorig.analysis.traits.leaf import LeafParams, leaf_traits
 from phenorig.analysis.traits.stem import fit_cylinder, stem_diameter, stem_height
@@ -81,6 +81,29 @@ def strip(length: float, width: float, tilt_deg: float, az_deg: float, n: int, n
     d = np.array([np.cos(az) * np.cos(tl), np.sin(az) * np.cos(tl), np.sin(tl)])
     lat = np.array([-np.sin(az), np.cos(az), 0.0])
     return 0.01 * np.array([np.cos(az), np.sin(az), 0]) + np.array([0, 0, 0.05]) + s[:, None] * d + t[:, None] * lat + RNG.normal(0, noise, (n, 3))
+
+
+def test_smooth_outline_takes_the_noise_bias_off_the_hull() -> None:
+    """A flat 100 x 20 mm blade whose 20 chord ends each carry 1 mm of noise: the convex hull of the
+    raw margins is too wide (the maximum over noisy slices); three-slice averages cut that bias by
+    about 1/sqrt(3)."""
+    x = np.linspace(0.0, 0.1, 20)
+    rng = np.random.default_rng(3)
+    raw_err, smooth_err = [], []
+    for _ in range(20):
+        left = np.c_[x, 0.01 + rng.normal(0, 0.001, 20), np.zeros(20)]
+        right = np.c_[x, -0.01 + rng.normal(0, 0.001, 20), np.zeros(20)]
+        outline = np.stack([left, right], axis=1)
+        outline = np.vstack([outline, np.full((1, 2, 3), np.nan), np.repeat(np.array([[[0.11, 0.0, 0.0]]]), 2, axis=1)])
+        sm = smooth_outline(outline, 3)
+        assert np.isnan(sm[-2]).all() and np.array_equal(sm[-1], outline[-1])  # gaps and the tip are kept
+        for o, errs in ((outline, raw_err), (sm, smooth_err)):
+            p = o.reshape(-1, 3)
+            p = p[np.isfinite(p).all(axis=1)]
+            errs.append(p[:, 1].max() - p[:, 1].min() - 0.02)
+    assert np.median(raw_err) > 0.002  # ~2 sigma too wide
+    assert 0.0 < np.median(smooth_err) < 0.65 * np.median(raw_err)
+    assert np.array_equal(smooth_outline(outline, 1), outline, equal_nan=True)
 
 
 def test_leaf_strip_length_width_area_angles() -> None:
