@@ -184,14 +184,7 @@ def _row_from_cloud(case: dict[str, Any], ply: Path, sim_dir: Path, params: Any)
 
 
 def _sample(model: Any, n: int, noise_m: float, rng: np.random.Generator) -> np.ndarray:
-    v, t = model.vertices, model.triangles[model.labels >= 1]
-    a = np.linalg.norm(np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]]), axis=1) / 2
-    f = rng.choice(len(t), n, p=a / a.sum())
-    u, w = rng.random(n), rng.random(n)
-    flip = u + w > 1
-    u[flip], w[flip] = 1 - u[flip], 1 - w[flip]
-    p = v[t[f, 0]] + u[:, None] * (v[t[f, 1]] - v[t[f, 0]]) + w[:, None] * (v[t[f, 2]] - v[t[f, 0]])
-    return p + rng.normal(0, noise_m, p.shape)
+    return model.sample_surface(n, noise_m, rng)[0]
 
 
 def _run_case_mesh(case: dict[str, Any], n_points: int, noise_mm: dict[str, float], leaf_area: str | None = None) -> dict[str, Any]:

@@ -26,15 +26,7 @@ def cloud(n: int, leaves: int = 10, seed: int = 8) -> np.ndarray:
     from phenorig.sim.spec import PlantSpec
 
     m = build_plant(PlantSpec(id="speed", leaves=leaves), np.random.default_rng(seed))
-    rng = np.random.default_rng(seed)
-    v, t = m.vertices, m.triangles[m.labels >= 1]
-    a = np.linalg.norm(np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]]), axis=1)
-    f = rng.choice(len(t), n, p=a / a.sum())
-    u, w = rng.random(n), rng.random(n)
-    flip = u + w > 1
-    u[flip], w[flip] = 1 - u[flip], 1 - w[flip]
-    p = v[t[f, 0]] + u[:, None] * (v[t[f, 1]] - v[t[f, 0]]) + w[:, None] * (v[t[f, 2]] - v[t[f, 0]])
-    return p + rng.normal(0, 0.001, p.shape)
+    return m.sample_surface(n, 0.001, np.random.default_rng(seed))[0]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -61,3 +61,18 @@ class PlantModel:
         m.triangle_material_ids = o3d.utility.IntVector(self.labels.astype(np.int32).tolist())
         m.compute_vertex_normals()
         return m
+
+    def sample_surface(self, n: int, noise_m: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """``n`` area-weighted uniform samples of the plant's surface (triangles labelled >= 1, i.e.
+        no scene) with isotropic Gaussian noise ``noise_m``, and each sample's organ label: a cloud
+        with exact organ truth for the segmentation and trait tests and benchmarks."""
+        v = self.vertices
+        keep = self.labels >= 1
+        t, lab = self.triangles[keep], self.labels[keep]
+        a = np.linalg.norm(np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]]), axis=1)
+        f = rng.choice(len(t), n, p=a / a.sum())
+        u, w = rng.random(n), rng.random(n)
+        flip = u + w > 1
+        u[flip], w[flip] = 1 - u[flip], 1 - w[flip]
+        p = v[t[f, 0]] + u[:, None] * (v[t[f, 1]] - v[t[f, 0]]) + w[:, None] * (v[t[f, 2]] - v[t[f, 0]])
+        return p + rng.normal(0, noise_m, p.shape), lab[f]

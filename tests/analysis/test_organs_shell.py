@@ -13,15 +13,7 @@ from phenorig.sim.spec import PlantSpec
 
 def _sample(model, n: int, noise_m: float, seed: int) -> np.ndarray:
     """Area-weighted surface samples of the plant triangles with isotropic Gaussian noise."""
-    rng = np.random.default_rng(seed)
-    v, t = model.vertices, model.triangles[model.labels >= 1]
-    a = np.linalg.norm(np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]]), axis=1)
-    f = rng.choice(len(t), n, p=a / a.sum())
-    u, w = rng.random(n), rng.random(n)
-    flip = u + w > 1
-    u[flip], w[flip] = 1 - u[flip], 1 - w[flip]
-    p = v[t[f, 0]] + u[:, None] * (v[t[f, 1]] - v[t[f, 0]]) + w[:, None] * (v[t[f, 2]] - v[t[f, 0]])
-    return p + rng.normal(0, noise_m, p.shape)
+    return model.sample_surface(n, noise_m, np.random.default_rng(seed))[0]
 
 
 def test_steep_blade_along_the_stem_keeps_its_node() -> None:

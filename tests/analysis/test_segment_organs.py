@@ -14,17 +14,7 @@ from phenorig.sim.spec import PlantSpec
 
 def sample(model, n: int, noise_m: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Surface samples of the plant triangles (labels >= 1) with Gaussian noise, and their labels."""
-    rng = np.random.default_rng(seed)
-    v, t = model.vertices, model.triangles
-    keep = model.labels >= 1
-    t, lab = t[keep], model.labels[keep]
-    a = np.linalg.norm(np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]]), axis=1)
-    f = rng.choice(len(t), n, p=a / a.sum())
-    u, w = rng.random(n), rng.random(n)
-    flip = u + w > 1
-    u[flip], w[flip] = 1 - u[flip], 1 - w[flip]
-    p = v[t[f, 0]] + u[:, None] * (v[t[f, 1]] - v[t[f, 0]]) + w[:, None] * (v[t[f, 2]] - v[t[f, 0]])
-    return p + rng.normal(0, noise_m, p.shape), lab[f]
+    return model.sample_surface(n, noise_m, np.random.default_rng(seed))
 
 
 def plant(species: str, leaves: int, seed: int):
