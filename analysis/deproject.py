@@ -277,7 +277,8 @@ def _extreme_neighbours(z: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, n
 
 
 def snap_mixed_pixels(
-    z: np.ndarray, valid: np.ndarray, jump_rel: float, tolerance_rel: float = 0.01, foreground: np.ndarray | None = None
+    z: np.ndarray, valid: np.ndarray, jump_rel: float, tolerance_rel: float = 0.01, foreground: np.ndarray | None = None,
+    mixed: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(drop mask, depth with the foreground's mixed pixels snapped) for a time-of-flight depth image.
 
@@ -294,8 +295,10 @@ def snap_mixed_pixels(
     ``foreground`` says which mixed pixels are the foreground's (:func:`colour_foreground`: from the
     colour camera, which resolves the edge 3x finer); without it, those whose depth lies in the front
     half of the jump (a phase mix weighted by the covered footprint and by the nearer surface's
-    stronger return puts a mostly-foreground pixel there)."""
-    mixed = flying_pixels(z, valid, jump_rel, tolerance_rel, "mixed")
+    stronger return puts a mostly-foreground pixel there). ``mixed``: the mixed pixels when the
+    caller has them already (:func:`flying_pixels` mode "mixed" with the same thresholds)."""
+    if mixed is None:
+        mixed = flying_pixels(z, valid, jump_rel, tolerance_rel, "mixed")
     zmin8, zmax8 = _neighbours(z, valid, _N8)
     front = mixed & ((z - zmin8 < zmax8 - z) if foreground is None else foreground)
     h, w = z.shape
@@ -435,11 +438,9 @@ def deproject(
         ok = ok & ~fat
     if params.edge_jump_rel is not None:
         if params.edge_mode == "snap":
-            fgm = None
-            if color is not None:
-                mixed = flying_pixels(z, valid, params.edge_jump_rel, params.flying_tolerance_rel, "mixed")
-                fgm = colour_foreground(z, valid, mixed, cam, color, s)
-            drop, zs = snap_mixed_pixels(z, valid, params.edge_jump_rel, params.flying_tolerance_rel, fgm)
+            mixed = flying_pixels(z, valid, params.edge_jump_rel, params.flying_tolerance_rel, "mixed")
+            fgm = colour_foreground(z, valid, mixed, cam, color, s) if color is not None else None
+            drop, zs = snap_mixed_pixels(z, valid, params.edge_jump_rel, params.flying_tolerance_rel, fgm, mixed)
             n_snapped = int((ok & (zs != z)).sum())
             z = zs
             edge = ok & drop

@@ -251,8 +251,7 @@ def smooth_outline(outline: np.ndarray, slices: int) -> np.ndarray:
     if len(ok) < 3:
         return out
     v = body[ok]
-    body[ok] = np.array([v[max(i - h, 0) : i + h + 1].mean(axis=0) for i in range(len(v))])
-    out[:-1] = body
+    body[ok] = np.array([v[max(i - h, 0) : i + h + 1].mean(axis=0) for i in range(len(v))])  # body is a view of out
     return out
 
 

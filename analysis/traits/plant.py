@@ -97,8 +97,9 @@ def _canopy(out: PlantTraits, plant_pts: np.ndarray, stem_pts: np.ndarray, param
     if not out.leaves:
         return
     outlines = [lt.outline for lt in out.leaves]
-    smooth = params.canopy.hull_smooth_slices if params.species == "maize" else 0
-    hull_outlines = [smooth_outline(o, smooth) for o in outlines] if smooth > 1 else outlines
+    # slices the hull's margins are averaged over (maize only: canopy.smooth_outline); 0: raw chord ends
+    smooth = params.canopy.hull_smooth_slices if params.species == "maize" and params.canopy.hull_smooth_slices > 1 else 0
+    hull_outlines = [smooth_outline(o, smooth) for o in outlines] if smooth else outlines
     seg = out.segmentation
     if seg is not None and params.species == "maize" and len(seg.stem.slabs) > 1:
         # the stem as its fitted rings (noise-free), like the leaves as their outlines
@@ -112,7 +113,7 @@ def _canopy(out: PlantTraits, plant_pts: np.ndarray, stem_pts: np.ndarray, param
         r = attempt(name, lambda fn=fn: fn(model_pts))
         if r is not None:
             setattr(out, name, r[0])
-            prov[name] = {**r[1], "points": "leaf outlines + stem", "outline_smooth_slices": smooth if smooth > 1 else 0,
+            prov[name] = {**r[1], "points": "leaf outlines + stem", "outline_smooth_slices": smooth,
                           "alternatives": {"point_cloud": alt.get(name)}}
     r = attempt("projected_area_m2", lambda: projected_area_outlines(outlines, stem_pts, params.canopy))
     if r is not None:
