@@ -161,7 +161,13 @@ def analyze_session(store_path: str | Path, out_dir: str | Path, params: Analyze
     else:
         pid = str(metadata.get("plant_id", "")) or res.session_id[:8]
         pp = replace(params.plant, species=species.get(pid, species["*"]))
-        plants.append(measure_plant(points, pp, plant_id=pid, session_id=res.session_id))
+        pt = measure_plant(points, pp, plant_id=pid, session_id=res.session_id)
+        framing = rec.report.get("problems", [])
+        if framing:  # the plant is cut off by the image border (reconstruct/framing.py): its traits read low
+            res.problems.extend(framing)
+            pt.problems.extend(framing)
+            pt.status = ("partial: " if pt.status == "ok" else pt.status + "; ") + "; ".join(framing)
+        plants.append(pt)
         masks.append(np.ones(len(points), dtype=bool))
     res.timings_s["traits"] = round(time.perf_counter() - t1, 3)
     res.plants = plants

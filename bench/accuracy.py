@@ -92,7 +92,31 @@ def _spec(case: dict[str, Any], views: int, resolution: tuple[int, int] | None =
         rig["views"] = views
     if resolution and case["sensor"] == "d435i":
         rig["resolution"] = list(resolution)
-    return parse_spec({"rig": rig, "plants": plants, "session": {"campaign": "accuracy"}})
+    spec = parse_spec({"rig": rig, "plants": plants, "session": {"campaign": "accuracy"}})
+    if case["rig"] != "row":  # frame the plant as its operator would: the whole plant in view
+        height = _framing_height(spec)
+        if height > spec.rig.height_m:
+            rig["height_m"] = round(height, 3)
+            spec = parse_spec({"rig": rig, "plants": plants, "session": {"campaign": "accuracy"}})
+    return spec
+
+
+def _framing_height(spec: Any, margin_m: float = 0.03, reach_m: float = 0.15) -> float:
+    """Camera height above the soil that keeps the plant's top inside the colour image at the rig's
+    distance and tilt: the top image row looks ``atan(ppy / fy) - tilt`` above the horizontal, and
+    the top may stand ``reach_m`` beyond the axis. The sim's default mount (0.5 m, 25 deg down) cuts
+    the D435i's narrow colour view (42 deg) at ~0.45 m, which the analysis reports as a framing
+    problem (analysis/reconstruct/framing.py); the benchmark measures the analysis, so it frames
+    taller plants the way an operator would."""
+    from phenorig.sim.sensors import make_sensor
+    from phenorig.sim.truth import compute_truth
+    from phenorig.sim.writers import simulate_turntable
+
+    rig = spec.rig
+    top = compute_truth(simulate_turntable(spec, 0).model)["height_m"]
+    c = make_sensor(rig).calibration.color
+    up = np.arctan2(c.ppy, c.fy) - np.radians(rig.tilt_deg)  # elevation of the top image row
+    return float(top + margin_m - (rig.distance_m + reach_m) * np.tan(up))
 
 
 def _run_case_stores(case: dict[str, Any], work: str, views: int, resolution: tuple[int, int] | None = None) -> dict[str, Any]:

@@ -48,16 +48,39 @@ def remove_background(
     min_points: int = 50,
     anchor: np.ndarray | None = None,
     anchor_radius: float = 0.05,
+    reattach_m: float = 0.0,
+    reattach_min_z: float = -np.inf,
 ) -> o3d.geometry.PointCloud:
     """Keep the plant: the largest Euclidean cluster, plus every cluster of >= ``min_points`` that comes
-    within ``anchor_radius`` of ``anchor`` (e.g. the turntable axis point) when one is given (seed 001)."""
+    within ``anchor_radius`` of ``anchor`` (e.g. the turntable axis point) when one is given (seed 001).
+
+    ``reattach_m`` > 0: a cluster of >= ``min_points`` that comes within this distance of the kept
+    ones joins them too (repeatedly, so a chain of them does). A petiole thinner than the camera
+    resolves leaves its blade as a cluster of its own: a D435i at 0.8 m samples 2 mm per depth pixel
+    and its one-pixel edge erosion removes a 4 mm petiole altogether, so a sugar-beet blade lies a
+    few cm from its crown with nothing in between (B204 of the accuracy benchmark lost 15 % of its
+    points that way). A wall or a stake beyond the crop is farther than a petiole's length. Only
+    clusters reaching above ``reattach_min_z`` rejoin (in a levelled cloud: the height above the
+    soil): the pot rim and soil clods that the pot cut leaves stay low; a petiole holds its blade up.
+    """
     labels = euclidean_clusters(cloud, tolerance, min_points)
     valid = labels[labels >= 0]
     if valid.size == 0:
         return o3d.geometry.PointCloud()
     keep = {int(np.bincount(valid).argmax())}
+    pts = points_of(cloud)
     if anchor is not None:
-        pts = points_of(cloud)
         near = np.linalg.norm(pts[:, :2] - np.asarray(anchor, float)[:2], axis=1) < anchor_radius
         keep |= {int(v) for v in np.unique(labels[near & (labels >= 0)])}
+    if reattach_m > 0:
+        from scipy.spatial import cKDTree
+
+        rest = {int(v) for v in np.unique(valid) if pts[labels == v, 2].max() > reattach_min_z} - keep
+        while rest:
+            tree = cKDTree(pts[np.isin(labels, list(keep))])
+            joined = {c for c in rest if np.isfinite(tree.query(pts[labels == c], distance_upper_bound=reattach_m)[0]).any()}
+            if not joined:
+                break
+            keep |= joined
+            rest -= joined
     return select(cloud, np.isin(labels, list(keep)))

@@ -42,6 +42,7 @@ from phenorig.analysis.filters._util import select
 from phenorig.analysis.reconstruct import platform as plat
 from phenorig.analysis.reconstruct.axis import CharucoBoard, TurntableAxis, calibrate_axis_charuco, estimate_axis_from_data
 from phenorig.analysis.reconstruct.continuous import ContinuousParams
+from phenorig.analysis.reconstruct.framing import FramingParams, check_framing
 from phenorig.analysis.reconstruct.registration import Edge, RegistrationParams, deterministic_threads, prepare, register_views
 from phenorig.analysis.reconstruct.turntable import angular_coverage_deg, crop_cylinder, initial_poses, merge
 from phenorig.analysis.store_io import Session, open_session
@@ -100,10 +101,13 @@ class ReconstructParams:
     soil_axis_radius_m: float = 0.06
     soil_tolerance_m: float = 0.006
     background_tolerance_m: float = 0.01
+    background_reattach_m: float = 0.04  # turntable: clusters this close to the plant are the plant's (blades on unresolved petioles; remove_background)
+    background_reattach_min_z_m: float = 0.04  # ... when they reach this high above the soil (the pot rim and clods do not)
     color_filter: str = "auto"  # auto: none on a turntable (pot removal suffices), exg_otsu on rows (seed 003)
     platform_step_m: float = 0.05
     platform_icp: bool = False  # optional: ICP on flat rows slides along the track (see docs)
     platform: dict[str, Any] | None = field(default=None, hash=False)  # overrides config["platform"]
+    framing: FramingParams = FramingParams()  # turntable: is the whole plant in view (reconstruct/framing.py)
     threads: int | None = 1  # Open3D threads; 1: bit-identical output run to run (registration.deterministic_threads)
 
     def __post_init__(self) -> None:
@@ -416,7 +420,8 @@ def _finish(
     counts["radius_outlier"] = len(plant.points)
     timer.mark("outliers")
     if turntable:
-        plant = remove_background(plant, params.background_tolerance_m, anchor=np.zeros(3))
+        plant = remove_background(plant, params.background_tolerance_m, anchor=np.zeros(3), reattach_m=params.background_reattach_m,
+                                  reattach_min_z=params.background_reattach_min_z_m)
         counts["background_removed"] = len(plant.points)
     cf = params.color_filter if params.color_filter != "auto" else ("none" if turntable else "exg_otsu")
     if cf != "none" and plant.has_colors() and len(plant.points):
@@ -488,7 +493,11 @@ def _turntable(sess: Session, params: ReconstructParams, report: dict[str, Any],
     timer.mark("merge")
     plant, scene, soil, world2plant = _finish(merged, params, counts, timer, report, np.zeros(3), turntable=True)
     report["points"] = counts
-    return ReconstructionResult(plant, scene, soil, [world2plant @ poses[i] for i in used], report)
+    view_poses = [world2plant @ poses[i] for i in used]
+    report["framing"], problems = check_framing(np.asarray(plant.points), view_poses, sess.model, sess.has_color, params.framing)
+    report.setdefault("problems", []).extend(problems)
+    timer.mark("framing")
+    return ReconstructionResult(plant, scene, soil, view_poses, report)
 
 
 def _platform_poses(sess: Session, params: ReconstructParams, report: dict[str, Any]) -> tuple[list[int], list[np.ndarray], bool]:

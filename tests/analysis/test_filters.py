@@ -144,6 +144,19 @@ def test_euclidean_clusters_and_background_removal():
     assert len(only) == len(a)
     with_anchor = F.remove_background(pc, tolerance=0.005, min_points=10, anchor=np.array([0.004, 0.204, 0]))
     assert len(with_anchor.points) == len(a) + len(c)
+
+
+def test_background_removal_reattaches_blades_on_unresolved_petioles():
+    plant = grid_plane(20, 0.002)  # 4 cm square: the crown and its leaves
+    blade = grid_plane(10, 0.002) + [0.038 + 0.02, 0, 0]  # 2 cm beyond it: its petiole was not resolved
+    tip = grid_plane(10, 0.002) + [0.058 + 0.018 + 0.025, 0, 0]  # 2.5 cm beyond the blade: joins through it
+    wall = grid_plane(10, 0.002) + [0.3, 0, 0]  # a petiole's length away from everything: background
+    pc = cloud(np.vstack([plant, blade, tip, wall]))
+    seed001 = F.remove_background(pc, tolerance=0.005, min_points=10)
+    assert len(seed001.points) == len(plant)
+    kept = np.asarray(F.remove_background(pc, tolerance=0.005, min_points=10, reattach_m=0.03).points)
+    assert len(kept) == len(plant) + len(blade) + len(tip)
+    assert kept[:, 0].max() < 0.2
     assert len(F.density_clusters(pc)) == len(pc.points)
 
 
