@@ -10,7 +10,14 @@ always) separate Euclidean clusters. So the default ``method="stem_cylinder"``:
    ever lie outside the stem, so the innermost points of every azimuth sector are stem surface; it
    ends where the ring is seen in too few sectors or grows (a whorl of leaves, not a tapering stem)
    and is not seen again within ``max_gap_m`` above (a leaf base wrapping the stem at a node hides
-   it over 2-3 cm; the simulator's stem, like a real one, goes on to the apex above the last node)
+   it over 2-3 cm; the simulator's stem, like a real one, goes on to the apex above the last node),
+   or where the points about the axis turn one-sided: above the apex the youngest blade, rising
+   steeply from the top node, still passes within the ring's reach and fits a ring, but a stem
+   seen from all round the turntable has points on every side while a blade beside the axis
+   leaves an empty arc (``onesided_sectors`` of 16 sectors holding under 5 % of the slab's points,
+   in ``onesided_slabs`` slabs in a row; on the accuracy benchmark's fused stems the empty arc is
+   1-4 sectors below the apex, 5-8 above it on 640x480 D435i seedlings, whose stems otherwise ran
+   on 3-5 cm into the youngest leaf)
    — sugar beet has a ``crown`` instead: the dome of the beet top at the rosette centre;
 3. points on the stem surface (within ``surface_tolerance_m``) or inside it are stem;
 4. the rest, beyond a small margin around the stem shell, is clustered (Euclidean, seed 001 / seed
@@ -77,6 +84,8 @@ class OrganParams:
     coverage: float = 0.55  # fraction of 16 azimuth sectors the stem ring must be seen in
     max_gap_slabs: int = 2  # the stem ends after this many slabs without a ring ...
     max_gap_m: float = 0.032  # ... unless a ring is seen again within this height: a node's leaf base hides the stem
+    onesided_sectors: int = 5  # ... or ends where this many adjacent sectors (of 16) hold < 5 % of a slab's points ...
+    onesided_slabs: int = 3  # ... in this many slabs in a row (module doc step 2); 0: off
     cluster_radius_m: float = 0.0035  # Euclidean clustering of the leaf points
     min_leaf_points: int = 40  # on the voxel grid
     min_leaf_extent_m: float = 0.015
@@ -167,6 +176,19 @@ def _inner_ring(xy: np.ndarray, centre: np.ndarray, r_max: float, sectors: int =
     return c[0], c[1], cov
 
 
+def _empty_arc(rel: np.ndarray, sectors: int = 16, frac: float = 0.05) -> int:
+    """Longest run of adjacent azimuth sectors (about the origin of ``rel``) holding under ``frac``
+    of the points together: 0-4 for a stem seen all round, most of a half-turn beside a blade."""
+    sec = ((np.arctan2(rel[:, 1], rel[:, 0]) + np.pi) / (2 * np.pi) * sectors).astype(int) % sectors
+    cnt = np.bincount(sec, minlength=sectors)
+    run = np.concatenate([cnt, cnt])
+    best = 0
+    for s0 in range(sectors):
+        acc = np.cumsum(run[s0 : s0 + sectors])
+        best = max(best, int(np.searchsorted(acc, frac * len(rel), side="right")))
+    return best
+
+
 def track_stem(points: np.ndarray, params: OrganParams) -> Stem:
     """Find the stem foot above the soil and follow the stem ring upward (module doc step 2)."""
     z = points[:, 2]
@@ -202,19 +224,33 @@ def track_stem(points: np.ndarray, params: OrganParams) -> Stem:
     if ring is not None and ring[1] < 0.03:
         centre, r0 = ring[0], ring[1]
     slabs = []
-    r_cur, gap = r0, 0
+    r_cur, gap, onesided = r0, 0, []  # onesided: slabs kept before each one-sided ring of the current run
     zb = lo
     zmax = float(z.max())
     top = lo + params.slab_m
     while zb < zmax:
         sel = (z >= zb) & (z < zb + params.slab_m)
-        ring = _inner_ring(points[sel, :2], centre, 1.6 * r_cur + 0.003)
+        reach = 1.6 * r_cur + 0.003
+        ring = _inner_ring(points[sel, :2], centre, reach)
         ok = (
             ring is not None
             and ring[2] >= params.coverage
             and 0.5 * r_cur <= ring[1] <= 1.15 * r_cur + 0.0005  # stems taper upward; a growing ring is a whorl of leaves
             and np.linalg.norm(ring[0] - centre) < 0.5 * r_cur + 0.001
         )
+        if ok and params.onesided_slabs > 0:
+            # a ring beside the axis, not round it: the youngest blade above the apex (module doc
+            # step 2); slabs without a ring (a node's leaf base) neither extend nor break the run
+            rel = points[sel, :2] - centre
+            rel = rel[np.hypot(rel[:, 0], rel[:, 1]) < reach]
+            if len(rel) >= 16 and _empty_arc(rel) >= params.onesided_sectors:
+                onesided.append(len(slabs))
+                if len(onesided) >= params.onesided_slabs:  # the stem ended below the run
+                    del slabs[onesided[0]:]
+                    top = slabs[-1][0] + params.slab_m / 2 if slabs else lo + params.slab_m
+                    break
+            else:
+                onesided = []
         if ok:
             centre = 0.7 * centre + 0.3 * ring[0]
             r_cur = 0.7 * r_cur + 0.3 * ring[1]

@@ -37,3 +37,20 @@ def test_stem_ends_where_no_ring_is_seen_again() -> None:
     st = track_stem(np.vstack([stem, whorl]), OrganParams(species="maize"))
     assert 0.14 <= st.top_z <= 0.16
 
+
+
+def test_stem_ends_at_the_apex_not_up_the_youngest_blade() -> None:
+    # a stem (r = 5 mm) ending at 4.3 cm, and the youngest blade leaving the top node at 3.5 cm
+    # cupped round the axis over 200 deg and slowly leaving it: within the ring's reach the blade
+    # fits a ring too (radius and centre pass), but every point lies on one side of the axis
+    rng = np.random.default_rng(2)
+    stem = cylinder(0.005, 0.0, 0.043, 8_000, rng)
+    n = 8_000
+    z, phi = rng.uniform(0.035, 0.095, n), rng.uniform(-np.radians(100), np.radians(100), n)
+    rho = 0.0055 + 0.02 * (z - 0.035) + rng.normal(0, 0.0005, n)
+    blade = np.c_[rho * np.cos(phi), rho * np.sin(phi), z]
+    pts = np.vstack([stem, blade])
+    without = track_stem(pts, OrganParams(species="maize", onesided_slabs=0))
+    st = track_stem(pts, OrganParams(species="maize"))
+    assert without.top_z > 0.08  # the ring test alone follows the blade
+    assert 0.039 <= st.top_z <= 0.05
