@@ -99,6 +99,7 @@ class OrganParams:
     soil_residue_height_m: float = 0.02  # maize: flat (|n_z| > 0.9) points below this, off the stem, are soil
     stem_margin_m: float = 0.003  # maize: leaves are clustered beyond the stem shell + this margin
     attach_max_m: float = 0.03  # a leaf reaches within this of the stem surface (else: a neighbour's leaf, noise)
+    detached_join_m: float = 0.04  # sugar beet: an unattached leaf-sized cluster this close to the plant's organs is a blade on an unresolved petiole; 0: off
     split: str = "persistence"  # how a cluster holding several leaves is split; or "geodesic", "region_growing"
     tip_persistence_m: float = 0.012  # a leaf tip stands this far (geodesically) above where it meets another leaf
     source_band_m: float = 0.003  # geodesic sources: cluster points this close to the stem zone
@@ -373,6 +374,7 @@ def _labels_stem_cylinder(v: np.ndarray, above: np.ndarray, stem: Stem, params: 
         comp = radius_components(v, params.cluster_radius_m, rest)
     next_label = LABEL_STEM + 1
     small: list[np.ndarray] = []
+    detached: list[np.ndarray] = []
     for c in np.unique(comp[comp >= 0]):
         idx = np.flatnonzero(comp == c)
         if not _leaf_sized(v[idx], params) or (
@@ -381,10 +383,20 @@ def _labels_stem_cylinder(v: np.ndarray, above: np.ndarray, stem: Stem, params: 
             small.append(idx)
             continue
         if float(np.min(dist[idx] - r[idx])) > params.attach_max_m + (params.crown_clear_m if params.species == "sugar_beet" else 0.0):
-            continue  # not attached to this plant's stem: stays scene
+            detached.append(idx)  # not attached to this plant's stem: stays scene, unless (below)
+            continue
         for part in _split_cluster(v, idx, stem, params):
             lab[part] = next_label
             next_label += 1
+    if params.species == "sugar_beet" and params.detached_join_m > 0 and detached and (lab >= LABEL_STEM).any():
+        # a beet petiole thinner than the camera resolves (a 640x480 D435i at 0.8 m: 2 mm per pixel,
+        # the 1-px edge erosion takes a 4 mm petiole) leaves its blade unattached beside its
+        # neighbours; a neighbour plant's leaf or noise is farther from this plant's organs
+        tree = cKDTree(v[lab >= LABEL_STEM])
+        for idx in detached:
+            if np.isfinite(tree.query(v[idx], distance_upper_bound=params.detached_join_m)[0]).any():
+                lab[idx] = next_label
+                next_label += 1
     # seed 002 recovery: fragments touching a leaf join it; the others are stem when on the stem, else noise
     if small:
         cand = np.concatenate(small)

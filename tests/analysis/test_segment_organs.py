@@ -83,3 +83,23 @@ def test_unknown_species_and_method_named() -> None:
         segment_organs(pts, OrganParams(species="rice"))
     with pytest.raises(SegmentationError, match="method"):
         segment_organs(pts, OrganParams(method="magic"))
+
+
+def test_sugar_beet_blade_on_an_unresolved_petiole_stays_a_leaf() -> None:
+    # leaf 3 is cut out from 9 to 12 cm from the axis (a petiole thinner than the camera resolves):
+    # its blade is a cluster of its own, beyond the reach of an attached leaf (crown_clear_m +
+    # attach_max_m) but 3 cm from the rosette; a blob 30 cm away is not this plant's
+    pts, truth = sample(plant("sugar_beet", 6, 1), 80_000, 0.001, 1)
+    r = np.hypot(pts[:, 0], pts[:, 1])
+    gap = (truth == 4) & (r > 0.09) & (r < 0.12)
+    blade = (truth == 4) & (r >= 0.12)
+    far = np.random.default_rng(3).normal([0.3, 0.0, 0.05], 0.01, (3000, 3))
+    cloud = np.vstack([pts[~gap], far])
+    blade_in_cloud = np.concatenate([blade[~gap], np.zeros(len(far), bool)])
+    far_in_cloud = np.concatenate([np.zeros((~gap).sum(), bool), np.ones(len(far), bool)])
+    assert blade_in_cloud.sum() > 1000
+    seg = segment_organs(cloud, OrganParams(species="sugar_beet"))
+    assert np.mean(seg.labels[blade_in_cloud] >= 2) > 0.95
+    assert np.all(seg.labels[far_in_cloud] == 0)
+    dropped = segment_organs(cloud, OrganParams(species="sugar_beet", detached_join_m=0.0))
+    assert np.mean(dropped.labels[blade_in_cloud] >= 2) < 0.05
