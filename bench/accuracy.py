@@ -22,6 +22,8 @@ and says its top-down method "is mainly applicable to crop seedlings" (§4), see
 maize at 0.13 m). ``--row-overlap 10`` adds the older, harder row of 3-8 leaf maize at the same
 0.13 m (canopies up to 0.56 m wide, neighbours' leaves crossing over each other), reported
 separately as ``row-overlap/...``: a stress case beyond both papers' conditions. noise_scale 1.
+Turntable cameras are raised for plants taller than the default mount frames (``_framing_height``),
+as an operator would; the analysis reports a cut-off plant as ``partial`` (reconstruct/framing.py).
 
 Per trait: n, R^2, RMSE, MAPE, our MAPE beside the best seed figure and the issue's goal; leaf
 count: exact-match rate. Leaves are matched to the truth leaves by tip position (Hungarian), so a
@@ -81,7 +83,7 @@ def cases(n_maize: int, n_beets: int, n_row: int, sensors: tuple[str, ...], n_ro
     return out
 
 
-def _spec(case: dict[str, Any], views: int, resolution: tuple[int, int] | None = None) -> Any:
+def _spec(case: dict[str, Any], views: int, resolution: tuple[int, int] | None = None, frame: bool = False) -> Any:
     from phenorig.sim.spec import parse_spec
 
     leaves = case["leaves"] if isinstance(case["leaves"], list) else [case["leaves"]]
@@ -93,7 +95,7 @@ def _spec(case: dict[str, Any], views: int, resolution: tuple[int, int] | None =
     if resolution and case["sensor"] == "d435i":
         rig["resolution"] = list(resolution)
     spec = parse_spec({"rig": rig, "plants": plants, "session": {"campaign": "accuracy"}})
-    if case["rig"] != "row":  # frame the plant as its operator would: the whole plant in view
+    if frame and case["rig"] != "row":  # frame the plant as its operator would: the whole plant in view
         height = _framing_height(spec)
         if height > spec.rig.height_m:
             rig["height_m"] = round(height, 3)
@@ -123,7 +125,7 @@ def _run_case_stores(case: dict[str, Any], work: str, views: int, resolution: tu
     from phenorig.analysis.session import AnalyzeParams, analyze_session
     from phenorig.sim.writers import write_session_store
 
-    spec = _spec(case, views, resolution)
+    spec = _spec(case, views, resolution, frame=True)
     tag = f"{case['rig']}_{case['sensor']}_{case['species']}_{case['seed']}"
     sim_dir = Path(work) / "sim" / tag
     t0 = time.perf_counter()

@@ -1,7 +1,7 @@
 """Is the whole plant in view? A turntable check for plants cut off by the image border.
 
 A camera framed for young plants cuts the top off an older one: the D435i's colour camera sees
-only 43 deg vertically (69 x 42 deg against the depth camera's 87 x 58), so at the simulator's
+only 42 deg vertically (69 x 42 deg against the depth camera's 87 x 58), so at the simulator's
 default mount (0.8 m away, 0.5 m up, 25 deg down) nothing above ~0.45 m is ever coloured, and the
 fused cloud of a 0.53 m maize plant ends 6 cm below its top. Turning the plant does not help: every
 view sees the same elevations. Height, hull volume and projected area then read low without any
