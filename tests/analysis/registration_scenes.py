@@ -12,19 +12,24 @@ from phenorig.analysis.reconstruct.axis import axis_rotation
 from phenorig.analysis.reconstruct.registration import Edge, prepare
 
 
-def turning_views(n=12, seed=0):
-    """n views of a small asymmetric plant (two inclined strips, a stem) turning about the z axis."""
+def turning_views(n=12, seed=0, lengths=(0.08, 0.05), half_widths=(0.01, 0.008), strip_points=600, stem_points=300, noise=0.0):
+    """n views of a small asymmetric plant (two inclined strips of the given lengths and half-widths,
+    a stem) turning about the z axis, each with Gaussian ``noise`` of its own; and the true poses
+    (view -> common frame)."""
     rng = np.random.default_rng(seed)
-    t = rng.uniform(0, 1, 600)
-    a = np.c_[0.08 * t, 0.01 * rng.uniform(-1, 1, 600), 0.03 + 0.08 * t]
-    b = np.c_[-0.05 * t, 0.008 * rng.uniform(-1, 1, 600), 0.05 + 0.06 * t]
-    stem = np.c_[rng.normal(0, 0.002, (300, 2)), rng.uniform(0, 0.1, 300)]
+    t = rng.uniform(0, 1, strip_points)
+    a = np.c_[lengths[0] * t, half_widths[0] * rng.uniform(-1, 1, strip_points), 0.03 + 0.08 * t]
+    b = np.c_[-lengths[1] * t, half_widths[1] * rng.uniform(-1, 1, strip_points), 0.05 + 0.06 * t]
+    stem = np.c_[rng.normal(0, 0.002, (stem_points, 2)), rng.uniform(0, 0.1, stem_points)]
     plant = np.vstack([a, b, stem])
     truth = [axis_rotation(np.zeros(3), np.array([0.0, 0.0, 1.0]), -360.0 * i / n) for i in range(n)]
     views = []
     for T in truth:
         inv = np.linalg.inv(T)
-        views.append(prepare(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(plant @ inv[:3, :3].T + inv[:3, 3])), 0.004))
+        p = plant @ inv[:3, :3].T + inv[:3, 3]
+        if noise > 0:
+            p = p + rng.normal(0, noise, plant.shape)
+        views.append(prepare(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)), 0.004))
     return views, truth
 
 

@@ -13,7 +13,9 @@ import pytest
 
 from phenorig.analysis.reconstruct.axis import axis_rotation
 from phenorig.analysis.reconstruct.pipeline import ReconstructParams, _soil_plane, auto_stride
-from phenorig.analysis.reconstruct.registration import RegistrationParams, prepare, register_views, rms_displacement
+from phenorig.analysis.reconstruct.registration import RegistrationParams, register_views, rms_displacement
+
+from registration_scenes import turning_views  # tests/analysis/registration_scenes.py
 
 
 @pytest.mark.parametrize(
@@ -91,20 +93,7 @@ def test_rms_displacement_measures_the_points_not_the_centroid():
 
 def _seedling_views(n=12, noise=0.0015, seed=0):
     """n views of a sparse thin 'seedling' (two inclined strips + a stem) turning about the z axis."""
-    rng = np.random.default_rng(seed)
-    t = rng.uniform(0, 1, 400)
-    a = np.c_[0.07 * t, 0.008 * rng.uniform(-1, 1, 400), 0.03 + 0.08 * t]
-    b = np.c_[-0.05 * t, 0.006 * rng.uniform(-1, 1, 400), 0.05 + 0.06 * t]
-    stem = np.c_[rng.normal(0, 0.002, (200, 2)), rng.uniform(0, 0.1, 200)]
-    plant = np.vstack([a, b, stem])
-    angles = np.arange(n) * (360.0 / n)
-    poses = [axis_rotation(np.zeros(3), np.array([0.0, 0.0, 1.0]), -ang) for ang in angles]  # view -> common
-    views = []
-    for T in poses:
-        inv = np.linalg.inv(T)
-        p = plant @ inv[:3, :3].T + inv[:3, 3] + rng.normal(0, noise, plant.shape)
-        views.append(prepare(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)), 0.004))
-    return views, poses
+    return turning_views(n, seed, lengths=(0.07, 0.05), half_widths=(0.008, 0.006), strip_points=400, stem_points=200, noise=noise)
 
 
 def test_edges_whose_prior_fits_confirm_the_prior():
