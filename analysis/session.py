@@ -162,11 +162,11 @@ def analyze_session(store_path: str | Path, out_dir: str | Path, params: Analyze
         pid = str(metadata.get("plant_id", "")) or res.session_id[:8]
         pp = replace(params.plant, species=species.get(pid, species["*"]))
         pt = measure_plant(points, pp, plant_id=pid, session_id=res.session_id)
-        framing = rec.report.get("problems", [])
-        if framing:  # the plant is cut off by the image border (reconstruct/framing.py): its traits read low
-            res.problems.extend(framing)
-            pt.problems.extend(framing)
-            pt.status = ("partial: " if pt.status == "ok" else pt.status + "; ") + "; ".join(framing)
+        rec_problems = rec.report.get("problems", [])
+        if rec_problems:  # e.g. the plant cut off by the image border (reconstruct/framing.py): its traits read low
+            res.problems.extend(rec_problems)
+            pt.problems.extend(rec_problems)
+            pt.status = ("partial: " if pt.status == "ok" else pt.status + "; ") + "; ".join(rec_problems)
         plants.append(pt)
         masks.append(np.ones(len(points), dtype=bool))
     res.timings_s["traits"] = round(time.perf_counter() - t1, 3)

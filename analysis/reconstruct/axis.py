@@ -410,7 +410,8 @@ def estimate_axis_from_data(
         msg = (f"axis estimate from the data needs >= 3 views with one recorded angle each, got {len(clouds)} views and "
                f"{len(angles_deg)} angles; record more turntable stops or a ChArUco calibration session")
         raise CalibrationError(msg)
-    n0, c0, foot = initial_axis_guess(np.asarray(clouds[0].voxel_down_sample(voxel).points))
+    v0 = np.asarray(clouds[0].voxel_down_sample(voxel).points)  # the plane, and at the end the plate's top
+    n0, c0, foot = initial_axis_guess(v0)
     js = _pair_views(list(angles_deg), params.pair_range_deg, max(1, max_pairs))
     if not js:
         msg = ("axis estimate from the data: no view is 5-175 deg from the first (the turntable did not turn); "
@@ -442,7 +443,7 @@ def estimate_axis_from_data(
     # crop radius all round, where a plate (or the soil) ends at its rim.
     up = d if d @ n0 > 0 else -d
     p = p + ((foot - p) @ up) * up
-    rel = np.asarray(clouds[0].voxel_down_sample(voxel).points) - p
+    rel = v0 - p
     h = rel @ up
     r = np.linalg.norm(rel - np.outer(h, up), axis=1)[np.abs(h) < 0.004]
     if len(r) and float(np.quantile(r, 0.98)) > 0.9 * crop_radius_m:

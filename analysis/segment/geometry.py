@@ -42,6 +42,11 @@ def voxel_down(points: np.ndarray, voxel_m: float) -> Voxelised:
     return Voxelised(sums / counts[:, None], inverse)
 
 
+def azimuth_sectors(xy: np.ndarray, sectors: int) -> np.ndarray:
+    """Index in [0, sectors) of each 2-D offset's azimuth about the origin (sector 0 starts at -pi)."""
+    return ((np.arctan2(xy[:, 1], xy[:, 0]) + np.pi) / (2 * np.pi) * sectors).astype(int) % sectors
+
+
 def normals_and_curvature(points: np.ndarray, k: int = 16) -> tuple[np.ndarray, np.ndarray]:
     """Unit normals and surface variation ``l0 / (l0 + l1 + l2)`` from the k-neighbour covariance.
 

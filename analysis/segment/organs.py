@@ -52,6 +52,7 @@ from scipy.spatial import cKDTree
 
 from phenorig.analysis.errors import SegmentationError
 from phenorig.analysis.segment.geometry import (
+    azimuth_sectors,
     geodesic_assign,
     geodesic_distance,
     normals_and_curvature,
@@ -160,7 +161,7 @@ def _inner_ring(xy: np.ndarray, centre: np.ndarray, r_max: float, sectors: int =
     if sel.sum() < 6:
         return None
     rel, d, xy = rel[sel], d[sel], xy[sel]
-    sec = ((np.arctan2(rel[:, 1], rel[:, 0]) + np.pi) / (2 * np.pi) * sectors).astype(int) % sectors
+    sec = azimuth_sectors(rel, sectors)
     inner = []
     for k in range(sectors):
         m = sec == k
@@ -180,7 +181,7 @@ def _inner_ring(xy: np.ndarray, centre: np.ndarray, r_max: float, sectors: int =
 def _empty_arc(rel: np.ndarray, sectors: int = 16, frac: float = 0.05) -> int:
     """Longest run of adjacent azimuth sectors (about the origin of ``rel``) holding under ``frac``
     of the points together: 0-4 for a stem seen all round, most of a half-turn beside a blade."""
-    sec = ((np.arctan2(rel[:, 1], rel[:, 0]) + np.pi) / (2 * np.pi) * sectors).astype(int) % sectors
+    sec = azimuth_sectors(rel, sectors)
     cnt = np.bincount(sec, minlength=sectors)
     run = np.concatenate([cnt, cnt])
     best = 0

@@ -56,7 +56,7 @@ from scipy.spatial import cKDTree
 from scipy.special import i0e
 
 from phenorig.analysis.errors import TraitError
-from phenorig.analysis.segment.geometry import ransac_line
+from phenorig.analysis.segment.geometry import azimuth_sectors, ransac_line
 
 
 @dataclass(frozen=True)
@@ -256,7 +256,7 @@ def narrowest_window(h: np.ndarray, uv: np.ndarray, params: StemParams = StemPar
     if len(h) == 0 or params.narrowest_fraction <= 0:
         return None
     rho = np.hypot(uv[:, 0], uv[:, 1])
-    sec = ((np.arctan2(uv[:, 1], uv[:, 0]) + np.pi) / (2 * np.pi) * params.narrowest_sectors).astype(int) % params.narrowest_sectors
+    sec = azimuth_sectors(uv, params.narrowest_sectors)
     z0, z1 = float(h.min()), float(h.max())
     hs = max(params.narrowest_fraction * (z1 - z0), params.narrowest_min_m)
     wins: list[tuple[float, float, float]] = []  # (score, start, standard error of the score)
