@@ -31,6 +31,9 @@ always) separate Euclidean clusters. So the default ``method="stem_cylinder"``:
    attachments near the stem, geodesic assignment) and ``split="region_growing"`` (seeds 001/002's
    region growing on normals and curvature with Euclidean recovery) are kept for comparison; the
    margin's points go back to the leaves they touch;
+   — sugar beet: a young leaf resting on the petiole of the leaf five older (2/5 phyllotaxis) is
+   split off at the neck of the pair's width profile (:func:`_split_neck`), and a tube-shaped
+   petiole stub cut off its blade joins that blade (:func:`_join_petiole_stubs`);
 5. clusters too small to be a leaf (or, maize, reaching less than ``min_leaf_reach_m`` out beyond the
    stem zone: a leaf base cut off by a gap of a sparse ToF cloud, a piece of the whorl) go to the
    nearest leaf when touching one (seed 002 recovery);
@@ -110,6 +113,12 @@ class OrganParams:
     attach_reach_m: float = 0.006  # a cluster's points this far beyond the stem shell are its attachments
     min_attachment_points: int = 5
     split_min_fraction: float = 0.2  # a region-growing split keeps regions at least this share of the cluster
+    neck_ratio: float = 0.4  # sugar beet: a leaf whose width profile narrows to this share of both sides holds a second leaf (_split_neck); 0: off
+    neck_min_m: float = 0.015  # ... over at least this geodesic length (a petiole seen alone) ...
+    neck_bin_m: float = 0.005  # ... profile bins along the geodesic distance from the crown zone
+    petiole_tube_m: float = 0.006  # ... the older leaf's petiole continues within this of the neck's line
+    neck_min_aspect: float = 0.33  # ... and the part split off is broad, a blade (width / length at least this), not a petiole's base
+    stub_max_aspect: float = 0.2  # sugar beet: a "leaf" thinner than this (width / length) is a petiole piece cut off its blade (_join_petiole_stubs); 0: off
     insertion_band_m: float = 0.002  # maize: a leaf's insertion is its lowest voxel this close to the stem zone edge
     region_growing: RegionGrowingParams = field(default_factory=RegionGrowingParams)
 
@@ -343,6 +352,8 @@ def segment_organs(points: np.ndarray, params: OrganParams = OrganParams()) -> O
             "base_reach_m": params.base_reach_m,
             "base_fraction": params.base_fraction,
             "min_leaf_reach_m": params.min_leaf_reach_m,
+            **({"neck_ratio": params.neck_ratio, "neck_min_m": params.neck_min_m, "neck_min_aspect": params.neck_min_aspect,
+                "stub_max_aspect": params.stub_max_aspect} if params.species == "sugar_beet" else {}),
             "region_growing_angle_deg": params.region_growing.angle_deg,
             "region_growing_curvature": params.region_growing.curvature,
         },
@@ -376,6 +387,7 @@ def _labels_stem_cylinder(v: np.ndarray, above: np.ndarray, stem: Stem, params: 
     next_label = LABEL_STEM + 1
     small: list[np.ndarray] = []
     detached: list[np.ndarray] = []
+    young: list[tuple[int, int]] = []  # (label, parent label)
     for c in np.unique(comp[comp >= 0]):
         idx = np.flatnonzero(comp == c)
         if not _leaf_sized(v[idx], params) or (
@@ -387,8 +399,18 @@ def _labels_stem_cylinder(v: np.ndarray, above: np.ndarray, stem: Stem, params: 
             detached.append(idx)  # not attached to this plant's stem: stays scene, unless (below)
             continue
         for part in _split_cluster(v, idx, stem, params):
-            lab[part] = next_label
-            next_label += 1
+            pieces = _split_neck(v, part, stem, params) if params.species == "sugar_beet" and params.neck_ratio > 0 else [part]
+            for k, piece in enumerate(pieces):
+                lab[piece] = next_label
+                if k:  # a young leaf split off its parent's petiole (_split_neck), checked below
+                    young.append((next_label, next_label - k))
+                next_label += 1
+    for label, parent in young:
+        # the neck split cut off the part of a young leaf that lay along an older petiole while the
+        # rest of it came out as a leaf of its own: the piece touches that leaf and joins it
+        other = _touching_label(v, lab, label, exclude=(parent,), radius=params.cluster_radius_m, min_contacts=params.min_attachment_points)
+        if other is not None:
+            lab[lab == label] = other
     if params.species == "sugar_beet" and params.detached_join_m > 0 and detached and (lab >= LABEL_STEM).any():
         # a beet petiole thinner than the camera resolves (a 640x480 D435i at 0.8 m: 2 mm per pixel,
         # the 1-px edge erosion takes a 4 mm petiole) leaves its blade unattached beside its
@@ -398,6 +420,8 @@ def _labels_stem_cylinder(v: np.ndarray, above: np.ndarray, stem: Stem, params: 
             if np.isfinite(tree.query(v[idx], distance_upper_bound=params.detached_join_m)[0]).any():
                 lab[idx] = next_label
                 next_label += 1
+    if params.species == "sugar_beet" and params.stub_max_aspect > 0:
+        _join_petiole_stubs(v, lab, dist, params)
     # seed 002 recovery: fragments touching a leaf join it; the others are stem when on the stem, else noise
     if small:
         cand = np.concatenate(small)
@@ -553,6 +577,104 @@ def _split_persistence(v: np.ndarray, idx: np.ndarray, stem: Stem, params: Organ
     if len(rest):
         parts[int(np.argmax([len(q) for q in parts]))] = np.concatenate([parts[int(np.argmax([len(q) for q in parts]))], rest])
     return parts
+
+
+def _aspect(p: np.ndarray) -> float:
+    """Spread across / along the main direction of a point set (5-95 % ranges): a tube several times
+    longer than thick is well below 0.2, a beet blade (ovate, width ~0.7 length) above 0.3."""
+    y = p - p.mean(axis=0)
+    axes = np.linalg.svd(y[:: max(1, len(y) // 5000)], full_matrices=False)[2]
+    along, across = (float(np.subtract(*np.quantile(y @ axes[k], [0.95, 0.05]))) for k in (0, 1))
+    return across / along if along > 0 else 1.0
+
+
+def _join_petiole_stubs(v: np.ndarray, lab: np.ndarray, dist: np.ndarray, params: OrganParams) -> None:
+    """Sugar beet: a petiole whose blade lost its attachment (the depth edge erosion took the
+    petiole's end, see ``detached_join_m``) comes out as a tube-shaped "leaf" of its own. Its blade
+    lies beyond its outer end: the stub joins the leaf nearest to that end, within
+    ``detached_join_m``; a stub with no leaf there stays a leaf."""
+    for label in [k for k in np.unique(lab) if k >= 2]:
+        mine = np.flatnonzero(lab == label)
+        if len(mine) < 3 or _aspect(v[mine]) >= params.stub_max_aspect:
+            continue
+        end = v[mine[np.argmax(dist[mine])]]
+        others = np.flatnonzero((lab >= 2) & (lab != label))
+        if not len(others):
+            return
+        d, j = cKDTree(v[others]).query(end, distance_upper_bound=params.detached_join_m)
+        if np.isfinite(d):
+            lab[mine] = lab[others[j]]
+
+
+def _touching_label(v: np.ndarray, lab: np.ndarray, label: int, exclude: tuple[int, ...], radius: float, min_contacts: int) -> int | None:
+    """The leaf label (>= 2, not ``label`` nor in ``exclude``) with the most points within ``radius``
+    of the points labelled ``label``, when it has at least ``min_contacts`` of them."""
+    mine = lab == label
+    others = np.flatnonzero((lab >= 2) & ~mine & ~np.isin(lab, exclude))
+    if not len(others) or not mine.any():
+        return None
+    d, _ = cKDTree(v[mine]).query(v[others], distance_upper_bound=radius)
+    cnt = np.bincount(lab[others[np.isfinite(d)]], minlength=int(lab.max()) + 1)
+    best = int(np.argmax(cnt))
+    return best if cnt[best] >= min_contacts else None
+
+
+def _neck(profile: np.ndarray, ratio: float, run: int) -> tuple[int, int] | None:
+    """First run of at least ``run`` bins of ``profile`` (bin 0, the source band, excluded) whose
+    largest value is at most ``ratio`` times the largest value both before and after the run:
+    ``(first bin, last bin)`` of the longest such run starting at the first place it occurs."""
+    n = len(profile)
+    for k in range(2, n - run):
+        m = float(profile[k : k + run].max())
+        before, after = float(profile[1:k].max()), float(profile[k + run :].max())
+        if m <= ratio * before and m <= ratio * after:
+            end = k + run
+            while end < n - 1 and profile[end] <= ratio * before and profile[end] <= ratio * float(profile[end + 1 :].max()):
+                end += 1
+            return k, end - 1
+    return None
+
+
+def _split_neck(v: np.ndarray, idx: np.ndarray, stem: Stem, params: OrganParams) -> list[np.ndarray]:
+    """Sugar beet: split off a young leaf lying on an older leaf's petiole.
+
+    With a 2/5 phyllotaxis (divergence 144 deg) leaf n + 5 rises above leaf n's petiole, steeper
+    and shorter; its blade rests on that petiole from the crown out, so the two touch along its
+    whole length, leave the crown zone together and the young blade's tip is no geodesic maximum
+    (it runs on into the petiole): the tip persistence cannot see it. What does show is the width:
+    along the geodesic distance from the crown zone a beet leaf is a narrow petiole, then its blade;
+    the pair is wide (the young blade), narrow (the older petiole alone, at least ``neck_min_m``),
+    wide again (the older blade). The wide part before the neck is the young leaf, except the older
+    petiole's continuation through it (within ``petiole_tube_m`` of the line through the neck)."""
+    p = v[idx]
+    coarse = voxel_down(p, params.persistence_voxel_m)
+    q = coarse.points
+    s = _zone_distance(q, stem, params)
+    src = np.flatnonzero(s <= s.min() + params.source_band_m)
+    geo = geodesic_distance(radius_graph(q, max(params.cluster_radius_m, 1.8 * params.persistence_voxel_m)), src)
+    ok = np.isfinite(geo)
+    if ok.sum() < 2 * params.min_leaf_points:
+        return [idx]
+    b = np.full(len(q), -1, dtype=np.int64)
+    b[ok] = (geo[ok] / params.neck_bin_m).astype(np.int64)
+    prof = np.convolve(np.bincount(b[ok]), np.ones(3) / 3, mode="same")
+    neck = _neck(prof, params.neck_ratio, int(np.ceil(params.neck_min_m / params.neck_bin_m)))
+    if neck is None:
+        return [idx]
+    in_neck = (b >= neck[0]) & (b <= neck[1])
+    before = ok & (b < neck[0])
+    c = q[in_neck].mean(axis=0)
+    axis = np.linalg.svd(q[in_neck] - c, full_matrices=False)[2][0]
+    rel = q - c
+    off = np.linalg.norm(rel - np.outer(rel @ axis, axis), axis=1)
+    young_q = before & (off > params.petiole_tube_m)
+    young = young_q[coarse.inverse]
+    if not _leaf_sized(p[young], params) or not _leaf_sized(p[~young], params):
+        return [idx]
+    # a blade, not the wider base of a tapering petiole (a tube several times longer than thick)
+    if _aspect(p[young]) < params.neck_min_aspect:
+        return [idx]
+    return [idx[~young], idx[young]]
 
 
 def _labels_region_growing(v: np.ndarray, above: np.ndarray, stem: Stem, params: OrganParams) -> np.ndarray:

@@ -103,3 +103,34 @@ def test_sugar_beet_blade_on_an_unresolved_petiole_stays_a_leaf() -> None:
     assert np.all(seg.labels[far_in_cloud] == 0)
     dropped = segment_organs(cloud, OrganParams(species="sugar_beet", detached_join_m=0.0))
     assert np.mean(dropped.labels[blade_in_cloud] >= 2) < 0.05
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_sugar_beet_young_leaf_on_an_older_petiole_is_split_off(seed: int) -> None:
+    # 2/5 phyllotaxis: the youngest leaves rise above the petioles of leaves five older and their
+    # blades rest on them; the pair leaves the crown zone together and the young tip is no geodesic
+    # maximum, so only the neck of the width profile (_split_neck) separates them
+    model = plant("sugar_beet", 10, seed)
+    pts, truth = model.sample_surface(150_000, 0.0015, np.random.default_rng(seed))
+    seg = segment_organs(pts, OrganParams(species="sugar_beet"))
+    merged = segment_organs(pts, OrganParams(species="sugar_beet", neck_ratio=0.0))
+    assert seg.leaf_count == 10
+    assert merged.leaf_count == 9
+    # every true leaf is (mostly) one found leaf of its own
+    owners = [np.bincount(seg.labels[truth == k + 1]).argmax() for k in range(1, 11)]
+    assert len(set(owners)) == 10 and min(owners) >= 2
+
+
+@pytest.mark.parametrize("leaf", [0, 1, 2])
+def test_sugar_beet_petiole_stub_joins_its_blade(leaf: int) -> None:
+    # the blade's first 1.5 cm is missing (the depth edge erosion took it): the petiole comes out
+    # as a tube of its own and the blade as a detached cluster; the stub is no leaf
+    model = plant("sugar_beet", 6, 1)
+    pts, truth = sample(model, 80_000, 0.001, 1)
+    keep = np.linalg.norm(pts - model.leaves[leaf].midrib[0], axis=1) >= 0.015
+    seg = segment_organs(pts[keep], OrganParams(species="sugar_beet"))
+    stubs_kept = segment_organs(pts[keep], OrganParams(species="sugar_beet", stub_max_aspect=0.0))
+    assert seg.leaf_count == 6
+    assert stubs_kept.leaf_count == 7
+    mine = seg.labels[truth[keep] == leaf + 2]
+    assert np.mean(mine == np.bincount(mine).argmax()) > 0.9  # the petiole is a third of the leaf: apart, ~0.65
