@@ -49,12 +49,14 @@ Labels follow the simulator's contract (docs/sim.md): 0 scene/unassigned, 1 stem
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from phenorig.analysis.errors import SegmentationError
 from phenorig.analysis.segment.geometry import (
+    Voxelised,
     azimuth_sectors,
     geodesic_assign,
     geodesic_distance,
@@ -65,6 +67,9 @@ from phenorig.analysis.segment.geometry import (
     voxel_down,
 )
 from phenorig.analysis.segment.region_growing import RegionGrowingParams, recover, region_growing
+
+if TYPE_CHECKING:
+    from scipy.sparse import coo_matrix
 
 LABEL_SCENE = 0
 LABEL_STEM = 1
@@ -534,6 +539,19 @@ def _zone_distance(p: np.ndarray, stem: Stem, params: OrganParams) -> np.ndarray
     return np.hypot(np.maximum(out_r, 0.0), np.maximum(out_z, 0.0))
 
 
+def _zone_geodesic(p: np.ndarray, stem: Stem, params: OrganParams) -> tuple[Voxelised, coo_matrix, np.ndarray]:
+    """A cluster on the ``persistence_voxel_m`` grid (tips and necks are cm-scale features: the
+    coarse grid is for speed, labels come back by voxel), its radius graph, and every coarse voxel's
+    geodesic distance from where the cluster leaves the stem zone (voxels within ``source_band_m``
+    of its point nearest the zone)."""
+    coarse = voxel_down(p, params.persistence_voxel_m)
+    q = coarse.points
+    s = _zone_distance(q, stem, params)
+    src = np.flatnonzero(s <= s.min() + params.source_band_m)
+    g = radius_graph(q, max(params.cluster_radius_m, 1.8 * params.persistence_voxel_m))
+    return coarse, g, geodesic_distance(g, src)
+
+
 def _split_persistence(v: np.ndarray, idx: np.ndarray, stem: Stem, params: OrganParams) -> list[np.ndarray]:
     """Split a cluster by the tips of its leaves: the geodesic distance from where the cluster leaves
     the stem zone grows along every leaf to that leaf's tip, so each leaf is one persistent maximum
@@ -542,13 +560,7 @@ def _split_persistence(v: np.ndarray, idx: np.ndarray, stem: Stem, params: Organ
     tips; bumps of a wavy margin have little persistence and are absorbed. Basins too small to be a
     leaf go to the neighbouring basin."""
     p = v[idx]
-    # tips are cm-scale features: the persistence runs on a coarser grid (speed), labels come back by voxel
-    coarse = voxel_down(p, params.persistence_voxel_m)
-    q = coarse.points
-    s = _zone_distance(q, stem, params)
-    src = np.flatnonzero(s <= s.min() + params.source_band_m)
-    g = radius_graph(q, max(params.cluster_radius_m, 1.8 * params.persistence_voxel_m))
-    geo = geodesic_distance(g, src)
+    coarse, g, geo = _zone_geodesic(p, stem, params)
     lab_q, peaks, _ = persistent_maxima(g, geo, params.tip_persistence_m)
     # a leaf starts at the stem (crown): a basin that begins far out along the surface is a lobe of
     # a leaf with holes in it (sparse ToF clouds), not a leaf of its own
@@ -647,11 +659,8 @@ def _split_neck(v: np.ndarray, idx: np.ndarray, stem: Stem, params: OrganParams)
     wide again (the older blade). The wide part before the neck is the young leaf, except the older
     petiole's continuation through it (within ``petiole_tube_m`` of the line through the neck)."""
     p = v[idx]
-    coarse = voxel_down(p, params.persistence_voxel_m)
+    coarse, _, geo = _zone_geodesic(p, stem, params)
     q = coarse.points
-    s = _zone_distance(q, stem, params)
-    src = np.flatnonzero(s <= s.min() + params.source_band_m)
-    geo = geodesic_distance(radius_graph(q, max(params.cluster_radius_m, 1.8 * params.persistence_voxel_m)), src)
     ok = np.isfinite(geo)
     if ok.sum() < 2 * params.min_leaf_points:
         return [idx]
