@@ -182,16 +182,20 @@ def test_sigkill_mid_session_leaves_a_checkable_store(daemon_factory, recording)
     d = daemon_factory({"tt": "fake+zaber://?max_speed=720&max_accel=2880", "imu": "fake+vectornav://?fake_rate=200", "cam": f"realsense+file://{recording}?real_time=0"})
     d.ctl("record", kind="turntable", plant_id="K1", campaign="c", stops=60, step_deg=6, settle_s=0.05)
     path = d.wait_session()["session"]["path"]
-    # kill once a reader sees >= 4 committed framesets (polling the store, not the daemon's capture
-    # count: on a loaded host the writer can lag the capture by several framesets)
-    committed, deadline = 0, time.monotonic() + 60
-    while committed < 4 and time.monotonic() < deadline:
+    # kill once a reader sees >= 4 committed framesets and > 100 committed IMU samples (polling the
+    # store, not the daemon's capture counts: on a loaded host the writer can lag the capture by
+    # several framesets, and 4 framesets of a file camera can commit within 0.3 s of 200 Hz IMU)
+    committed, imu_committed, deadline = 0, 0, time.monotonic() + 60
+    while (committed < 4 or imu_committed <= 100) and time.monotonic() < deadline:
         time.sleep(0.2)
         try:
-            committed = len(SessionReader(path).stream("cameras/cam"))
-        except (KeyError, StoreError):  # the store or its camera stream is not created yet
-            committed = 0
+            reader = SessionReader(path)
+            committed = len(reader.stream("cameras/cam"))
+            imu_committed = len(reader.stream("imu/imu"))
+        except (KeyError, StoreError):  # the store or one of its streams is not created yet
+            committed, imu_committed = 0, 0
     assert committed >= 4, "the daemon committed fewer than 4 framesets in 60 s"
+    assert imu_committed > 100, "the daemon committed at most 100 IMU samples in 60 s"
     d.proc.kill()
     d.proc.wait(10)
     report = check_store(path)
@@ -204,7 +208,7 @@ def test_sigkill_mid_session_leaves_a_checkable_store(daemon_factory, recording)
     depth = cam["depth"][:]
     assert np.array_equal(depth[:, 0, 0], 500 + cam["frame_number"][:] - 1)  # frames are the recorded ones
     t = r.stream("imu/imu")["t_host_ns"][:]
-    assert len(t) > 100 and np.all(np.diff(t) >= 0)
+    assert len(t) >= imu_committed > 100 and np.all(np.diff(t) >= 0)  # nor any IMU sample
 
 
 def test_sessions_over_the_socket_then_sigterm_mid_session(daemon_factory, recording):
