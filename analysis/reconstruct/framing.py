@@ -1,4 +1,4 @@
-"""Is the whole plant in view? A turntable check for plants cut off by the image border.
+"""Is the whole plant in view? Turntable checks for plants cut off by the image border or the crop.
 
 A camera framed for young plants cuts the top off an older one: the D435i's colour camera sees
 only 42 deg vertically (69 x 42 deg against the depth camera's 87 x 58), so at the simulator's
@@ -12,6 +12,12 @@ an image border means the plant continues beyond it. An edge is reported when th
 least ``min_view_fraction`` of the views (a leaf swinging out of one view at the side is seen whole
 in the others; a cut top is cut in all of them). Colour and depth images are both checked when the
 points needed colour, since a point must lie in both.
+
+The views are cropped to a vertical cylinder about the axis before fusion (ReconstructParams
+``crop_radius_m``): the scene beyond it (table, walls, the next plant) is not the plant. A plant
+wider than the cylinder loses its leaf tips there without any other sign — at 0.35 m the
+benchmark's 10-leaf maize (tips 0.45 m from the axis) read 17 % narrow and 12 % small in hull
+volume. :func:`check_crop_wall` reports plant points that reach the cylinder's wall.
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ class FramingParams:
     min_points: int = 10  # ... at least this many of them in a view (stray points are not a plant)
     min_view_fraction: float = 0.5  # an edge is cut when it is so in at least this share of the views
     max_points: int = 40000  # the cloud is subsampled to this many points for the check
+    crop_wall_m: float = 0.005  # a plant point this close to the crop cylinder's wall: the plant continues beyond it
 
 
 def _edge_counts(pts_cam: np.ndarray, intr: StreamIntrinsics, edge_px: float) -> dict[str, int]:
@@ -92,3 +99,22 @@ def check_framing(
         for e in cut
     ]
     return report, problems
+
+
+def check_crop_wall(
+    points_tt: np.ndarray, radius_m: float, params: FramingParams = FramingParams(),
+) -> tuple[dict[str, Any], list[str]]:
+    """Plant points (turntable frame: the axis is z) within ``crop_wall_m`` of the crop cylinder of
+    ``radius_m`` (module doc); a problem line naming the fix when at least ``min_points`` are."""
+    pts = np.asarray(points_tt, dtype=np.float64)
+    r = np.hypot(pts[:, 0], pts[:, 1]) if len(pts) else np.zeros(0)
+    n = int((r >= radius_m - params.crop_wall_m).sum())
+    report = {"crop_radius_m": radius_m, "wall_m": params.crop_wall_m, "points_at_wall": n,
+              "max_radius_m": round(float(r.max()), 4) if len(r) else None}
+    if n < params.min_points:
+        return report, []
+    return report, [
+        f"plant cut off at the crop cylinder: {n} plant points lie within {params.crop_wall_m * 1000:g} mm of its "
+        f"{radius_m:g} m radius, so leaves continue beyond it and canopy breadth, hull volume, projected and leaf "
+        f"area read low; analyse again with a larger crop radius (--crop-radius, ReconstructParams.crop_radius_m)"
+    ]

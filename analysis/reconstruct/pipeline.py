@@ -42,7 +42,7 @@ from phenorig.analysis.filters._util import select
 from phenorig.analysis.reconstruct import platform as plat
 from phenorig.analysis.reconstruct.axis import CharucoBoard, TurntableAxis, calibrate_axis_charuco, estimate_axis_from_data
 from phenorig.analysis.reconstruct.continuous import ContinuousParams
-from phenorig.analysis.reconstruct.framing import FramingParams, check_framing
+from phenorig.analysis.reconstruct.framing import FramingParams, check_crop_wall, check_framing
 from phenorig.analysis.reconstruct.registration import Edge, RegistrationParams, deterministic_threads, prepare, register_views
 from phenorig.analysis.reconstruct.turntable import angular_coverage_deg, crop_cylinder, initial_poses, merge
 from phenorig.analysis.store_io import Session, open_session
@@ -90,7 +90,9 @@ class ReconstructParams:
     min_views: int = 3
     turntable_step_deg: float = 10.0
     continuous: ContinuousParams | None = None  # continuous rotation; None: 360 / turntable_step_deg views per turn
-    crop_radius_m: float = 0.35
+    # turntable: the views are cropped to this cylinder about the axis (reconstruct/framing.py
+    # check_crop_wall reports a plant reaching it); a 10-leaf maize spreads 0.45 m from its axis
+    crop_radius_m: float = 0.6
     crop_z_m: tuple[float, float] = (-0.08, 1.6)
     output_voxel_m: float = 0.001  # seed 003
     sor_neighbors: int = 20  # seed 004
@@ -496,6 +498,9 @@ def _turntable(sess: Session, params: ReconstructParams, report: dict[str, Any],
     view_poses = [world2plant @ poses[i] for i in used]
     report["framing"], problems = check_framing(np.asarray(plant.points), view_poses, sess.model, sess.has_color, params.framing)
     report.setdefault("problems", []).extend(problems)
+    plant2tt = np.linalg.inv(world2plant)
+    report["crop_wall"], problems = check_crop_wall(np.asarray(plant.points) @ plant2tt[:3, :3].T + plant2tt[:3, 3], params.crop_radius_m, params.framing)
+    report["problems"].extend(problems)
     timer.mark("framing")
     return ReconstructionResult(plant, scene, soil, view_poses, report)
 

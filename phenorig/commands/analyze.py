@@ -14,6 +14,9 @@ Exit code 0 when every plant of every session is ``ok``, 3 when some failed (the
 from __future__ import annotations
 
 import argparse
+import dataclasses
+
+from phenorig.commands.reconstruct import add_crop_radius
 
 NAME = "analyze"
 HELP = "reconstruct + segment + measure session stores or campaigns, in parallel on Dask"
@@ -25,6 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="campaign directories, session stores (*.zarr) or fsspec URLs")
     parser.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
     parser.add_argument("--species", choices=("maize", "sugar_beet"), help="override the species (default: from the store, else maize)")
+    add_crop_radius(parser)
     parser.add_argument("--no-preview", action="store_true", help="skip the PNG previews")
     parser.add_argument("--scheduler", metavar="tcp://HOST:8786", help="use an existing dask scheduler (default: a LocalCluster)")
     parser.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
@@ -37,7 +41,10 @@ def run(args: argparse.Namespace) -> int:
     from phenorig.analysis.batch import run_campaign
     from phenorig.analysis.session import AnalyzeParams, analyze_session
 
-    params = AnalyzeParams(species=args.species, preview=not args.no_preview)
+    from phenorig.analysis.reconstruct.pipeline import ReconstructParams
+
+    rec = dataclasses.replace(ReconstructParams(), crop_radius_m=args.crop_radius) if args.crop_radius is not None else None
+    params = AnalyzeParams(species=args.species, preview=not args.no_preview, reconstruct=rec)
     res = run_campaign(args.stores, args.out, scheduler=args.scheduler, workers=args.workers, analyze=analyze_session,
                        params=params, resume=not args.no_resume, progress=not args.quiet, memory_limit=args.memory_limit)
     for s in res.sessions:

@@ -25,6 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--axis", choices=("auto", "data"), default="auto",
                         help="turntable axis: auto (calibration session, else the plate's board when known, else the data) or data")
     parser.add_argument("--stride", type=int, default=None, help="deproject every Nth pixel (default: from the depth focal length, 2 at 1280x720, 1 for Kinect v2 / 640x480)")
+    add_crop_radius(parser)
     parser.add_argument("--voxel", type=float, default=None, help="output voxel size in m (default 0.001, seed 003)")
     parser.add_argument("--reg-voxel", type=float, default=None, help="registration voxel in m (default 0.004)")
     parser.add_argument("--views", type=_views, default=None,
@@ -32,6 +33,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-refine", action="store_true", help="skip colored ICP: poses from angles / pose streams only")
     parser.add_argument("--color-filter", choices=("auto", "none", "table1", "g_minus_r", "exg_otsu"), default=None)
     parser.add_argument("--scene", action="store_true", help="also write the levelled scene (soil, pot) as scene_cloud.ply")
+
+
+def add_crop_radius(parser: argparse.ArgumentParser) -> None:
+    """``--crop-radius``, shared with ``analyze``."""
+    parser.add_argument("--crop-radius", type=float, default=None, metavar="M",
+                        help="turntable: crop the views to this radius about the axis, in m (default 0.6); "
+                             "a plant reaching it is reported as cut off")
 
 
 def _views(text: str) -> int:
@@ -69,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
         "axis": args.axis,
         "stride": args.stride,
         "output_voxel_m": args.voxel,
+        "crop_radius_m": args.crop_radius,
         "color_filter": args.color_filter,
     }
     if args.views is not None:

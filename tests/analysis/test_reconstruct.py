@@ -157,6 +157,19 @@ def test_save_result_and_cli(result, session, tmp_path, capsys):
     assert "12 views used" in out and (tmp_path / "cli" / "plant_cloud.ply").exists()
 
 
+def test_a_plant_wider_than_the_crop_cylinder_is_reported(result, session, tmp_path):
+    # the leaves reach 0.16 m from the axis: the default cylinder holds them, 0.12 m cuts their tips
+    assert result.report["crop_wall"]["points_at_wall"] < 10 and result.report["problems"] == []
+    assert 0.15 < result.report["crop_wall"]["max_radius_m"] < 0.17
+    rc = main(["reconstruct", str(session[0]), "--out", str(tmp_path / "cli"), "--stride", "1", "--voxel", "0.003",
+               "--no-refine", "--crop-radius", "0.12"])
+    assert rc == 0
+    doc = json.loads((tmp_path / "cli" / "reconstruction.json").read_text())
+    assert doc["crop_wall"]["crop_radius_m"] == 0.12 and doc["crop_wall"]["points_at_wall"] >= 10
+    assert doc["crop_wall"]["max_radius_m"] <= 0.12
+    assert len(doc["problems"]) == 1 and "crop cylinder" in doc["problems"][0] and "--crop-radius" in doc["problems"][0]
+
+
 def test_bad_inputs_raise_typed_errors(tmp_path, session, capsys):
     no_cam = tmp_path / "nocam.zarr"
     write_store(no_cam, 3, camera=False)
