@@ -36,7 +36,10 @@ always) separate Euclidean clusters. So the default ``method="stem_cylinder"``:
    petiole stub cut off its blade joins that blade (:func:`_join_petiole_stubs`);
 5. clusters too small to be a leaf (or, maize, reaching less than ``min_leaf_reach_m`` out beyond the
    stem zone: a leaf base cut off by a gap of a sparse ToF cloud, a piece of the whorl) go to the
-   nearest leaf when touching one (seed 002 recovery);
+   nearest leaf when touching one (seed 002 recovery); so do the pieces of the tip split that reach
+   no farther out, except above the tracked stem top: there such a piece is the stem's apex, which
+   the youngest leaf carried into its cluster, and is stem (the tracker stops in the whorl of a
+   fused 10-leaf maize up to 6 cm below the apex, and the apex counted as a leaf);
 6. leaves are numbered bottom-up by insertion height: the lowest height at which the blade leaves
    the stem zone (maize), the z of the leaf point nearest the axis (sugar beet).
 
@@ -393,17 +396,28 @@ def _labels_stem_cylinder(v: np.ndarray, above: np.ndarray, stem: Stem, params: 
     small: list[np.ndarray] = []
     detached: list[np.ndarray] = []
     young: list[tuple[int, int]] = []  # (label, parent label)
+    def short_reach(idx: np.ndarray) -> bool:
+        return params.species == "maize" and float(np.max(dist[idx] - r[idx])) - stem.surface_tolerance_m - params.stem_margin_m < params.min_leaf_reach_m
+
     for c in np.unique(comp[comp >= 0]):
         idx = np.flatnonzero(comp == c)
-        if not _leaf_sized(v[idx], params) or (
-            params.species == "maize" and float(np.max(dist[idx] - r[idx])) - stem.surface_tolerance_m - params.stem_margin_m < params.min_leaf_reach_m
-        ):  # a fragment (a leaf base cut off by a gap in a sparse cloud, a piece of the whorl): recovered below
+        if not _leaf_sized(v[idx], params) or short_reach(idx):
+            # a fragment (a leaf base cut off by a gap in a sparse cloud, a piece of the whorl): recovered below
             small.append(idx)
             continue
         if float(np.min(dist[idx] - r[idx])) > params.attach_max_m + (params.crown_clear_m if params.species == "sugar_beet" else 0.0):
             detached.append(idx)  # not attached to this plant's stem: stays scene, unless (below)
             continue
         for part in _split_cluster(v, idx, stem, params):
+            if short_reach(part):
+                # a tip the split found on a piece hugging the axis is no leaf: above the tracked stem
+                # it is the stem's apex, which the youngest leaf carried into its cluster (module doc
+                # step 4); below it, a fragment recovered like the others
+                if float(np.median(v[part, 2])) > stem.top_z:
+                    lab[part] = LABEL_STEM
+                else:
+                    small.append(part)
+                continue
             pieces = _split_neck(v, part, stem, params) if params.species == "sugar_beet" and params.neck_ratio > 0 else [part]
             for k, piece in enumerate(pieces):
                 lab[piece] = next_label

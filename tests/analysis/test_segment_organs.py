@@ -134,3 +134,23 @@ def test_sugar_beet_petiole_stub_joins_its_blade(leaf: int) -> None:
     assert stubs_kept.leaf_count == 7
     mine = seg.labels[truth[keep] == leaf + 2]
     assert np.mean(mine == np.bincount(mine).argmax()) > 0.9  # the petiole is a third of the leaf: apart, ~0.65
+
+
+@pytest.mark.parametrize(("leaves", "seed"), [(9, 0), (8, 1)])
+def test_maize_apex_above_a_whorl_is_stem_not_a_leaf(leaves: int, seed: int) -> None:
+    # the stem's points 2-7 cm below the apex pushed out into a sleeve twice as wide (a fused whorl of
+    # young leaves): the ring tracker stops there, the apex above comes out with the youngest leaf,
+    # and the tip split gives it a piece of its own that never reaches out from the axis
+    model = plant("maize", leaves, seed)
+    pts, truth = sample(model, 150_000, 0.0015, seed)
+    top = model.stem.top_z
+    sleeve = (truth == LABEL_STEM) & (pts[:, 2] > top - 0.07) & (pts[:, 2] < top - 0.02)
+    centre = np.median(pts[truth == LABEL_STEM, :2], axis=0)
+    pts[sleeve, :2] = centre + (pts[sleeve, :2] - centre) * 2.2
+    apex = (truth == LABEL_STEM) & (pts[:, 2] >= top - 0.02)
+    seg = segment_organs(pts, OrganParams(species="maize"))
+    assert seg.stem.top_z < top - 0.05  # the tracker did stop at the sleeve
+    assert seg.leaf_count == leaves
+    assert np.mean(seg.labels[apex] == LABEL_STEM) > 0.95
+    unchecked = segment_organs(pts, OrganParams(species="maize", min_leaf_reach_m=0.0))
+    assert unchecked.leaf_count == leaves + 1 and np.mean(unchecked.labels[apex] == LABEL_STEM) < 0.05
