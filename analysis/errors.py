@@ -39,6 +39,11 @@ class TraitError(AnalysisError):
     """A trait could not be measured on the given points (too few points, degenerate geometry)."""
 
 
+class NotObservableError(TraitError):
+    """The plant has the trait but the cloud cannot show it (a stem under the leaves from above, an
+    internode inside a leaf sheath); the value is NaN and the reason goes into the provenance."""
+
+
 class CampaignError(AnalysisError):
     """A campaign cannot run at all (no stores found, unreachable scheduler, unwritable output)."""
 

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from phenorig.analysis.errors import AnalysisError
+from phenorig.analysis.errors import AnalysisError, NotObservableError
 from phenorig.analysis.segment.organs import LABEL_SCENE, LABEL_STEM, OrganParams, OrganSegmentation, leaf_label, segment_organs
 from phenorig.analysis.traits.canopy import (
     CanopyParams,
@@ -28,7 +28,7 @@ from phenorig.analysis.traits.canopy import (
 )
 from phenorig.analysis.traits.height import HeightParams, height_sphere, height_zrange, plant_height
 from phenorig.analysis.traits.leaf import LeafParams, LeafTraits, leaf_traits
-from phenorig.analysis.traits.stem import StemParams, stem_diameter, stem_height
+from phenorig.analysis.traits.stem import StemParams, holds_a_window, stem_diameter, stem_height
 
 
 @dataclass(frozen=True)
@@ -182,6 +182,8 @@ def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str
             return fn()
         except (AnalysisError, ValueError, np.linalg.LinAlgError) as e:
             out.problems.append(f"{name}: {e}")
+            if isinstance(e, NotObservableError):
+                prov[name] = {"status": "not_observable", "reason": str(e)}
             return None
 
     out.height_m = attempt("height_m", lambda: plant_height(plant_pts, params.height)) or out.height_m
@@ -202,10 +204,17 @@ def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str
         if params.species == "maize":
             # nodes: the leaves' bases prolonged to the stem surface (extend_to_stem), else the segmentation's
             nodes = [lt.insertion_height_m for lt in out.leaves] if len(out.leaves) == seg.leaf_count else list(seg.insertions_z)
+            node_source = "leaf bases prolonged to the stem" if len(out.leaves) == seg.leaf_count else "segmentation insertions"
+            top = float(stem_pts[:, 2].max()) if len(stem_pts) else 0.0
+            if not holds_a_window(top, nodes, params.stem) and holds_a_window(top, list(seg.insertions_z), params.stem):
+                # a near-vertical young leaf's base prolonged to the wrong height: its node lands on a
+                # neighbour's and the internode shrinks to millimetres (D435i M102: 3.3 mm for a true
+                # 16 mm); where each blade leaves the stem zone is then the better node
+                nodes, node_source = list(seg.insertions_z), "segmentation insertions (the leaf bases bound an internode too short for a window)"
             # the leaves' points let the stem fit drop blade bases fused with the stem (stem.py module doc)
             r = attempt("stem_diameter_m", lambda: stem_diameter(stem_pts, nodes, params.stem, leaf_points=pts[labels >= leaf_label(1)]))
             if r is not None:
-                out.stem_diameter_m, prov["stem_diameter_m"] = r
+                out.stem_diameter_m, prov["stem_diameter_m"] = r[0], {**r[1], "nodes": node_source}
             r = attempt("stem_height_m", lambda: stem_height(stem_pts, params.stem))
             if r is not None:
                 out.stem_height_m, prov["stem_height_m"] = r

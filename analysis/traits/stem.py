@@ -44,6 +44,15 @@ foreshortened). Known limit: on a 3-4 leaf seedling the 3rd internode is the
 youngest one, wrapped by the steep young blades over its whole length; where the segmentation
 labels those blade bases stem and places their nodes 10-20 mm high, no window is clean and the
 diameter can stay 15-55 % high on 640x480 fused clouds.
+
+The youngest internode (``apex_internode``): on a plant with no more leaves than ``internode``, the
+internode asked for has no node above it; it is the apex, wrapped over its whole length by the
+youngest leaf, which rises from its node at 13-30 deg from vertical (sim/plants/maize.py). Labelled
+with the simulator's truth, 40 % of the "stem" points of that internode on a fused 640x480 D435i
+3-leaf seedling were that leaf's, and the stem's own points, blurred by 2 mm of depth noise into
+the sheath 1-2 mm off it, still fitted a 45 % wide circle: no estimator separates them. So by
+default the diameter is reported as not observable (NaN, the reason in the provenance) instead of
+the +25..+52 % the fit gave on the benchmark's 3-leaf seedlings; ``"fit"`` keeps the fit.
 """
 
 from __future__ import annotations
@@ -55,7 +64,7 @@ from scipy.optimize import least_squares, minimize
 from scipy.spatial import cKDTree
 from scipy.special import i0e
 
-from phenorig.analysis.errors import TraitError
+from phenorig.analysis.errors import NotObservableError, TraitError
 from phenorig.analysis.segment.geometry import azimuth_sectors, ransac_line
 
 
@@ -84,6 +93,7 @@ class StemParams:
     blade_max_nz: float = 0.3  # ... |normal z| below this: a near-vertical patch, as the stem wall
     blade_min_patches: int = 30
     narrowest_tolerance_se: float = 1.0  # windows within this many standard errors of the narrowest are kept too (one-SE rule)
+    apex_internode: str = "unobservable"  # the internode asked for is the youngest (no node above it): "unobservable" (module doc) or "fit"
 
 
 @dataclass(frozen=True)
@@ -219,6 +229,27 @@ def noisy_circle(xy: np.ndarray, centre: np.ndarray, radius: float, sigma0: floa
     return np.array([cx, cy]), float(np.exp(lr)), float(np.exp(ls)), float(1.0 / (1.0 + np.exp(-le)))
 
 
+def internode_bounds(top_z: float, insertions_z: list[float], params: StemParams = StemParams()) -> tuple[float, float] | None:
+    """(node below, node above) of the ``params.internode``-th internode (:func:`internode_points`),
+    the highest one when there are fewer; ``None`` without any insertion below ``top_z``."""
+    bounds = [b for b in sorted(insertions_z) if b < top_z] + [top_z]
+    k = params.internode
+    if len(bounds) >= k + 1:
+        return bounds[k - 1], bounds[k]
+    if len(bounds) >= 2:
+        return bounds[-2], bounds[-1]
+    return None
+
+
+def holds_a_window(top_z: float, insertions_z: list[float], params: StemParams = StemParams()) -> bool:
+    """Whether the internode the nodes bound is long enough for the narrowest window
+    (``narrowest_min_m``) once trimmed by ``trim_fraction`` at both nodes. Maize internodes above the
+    2nd are centimetres long; two leaf insertions within a few millimetres of each other mean one of
+    them is misplaced (traits/plant.py picks the segmentation's insertions then)."""
+    lo_hi = internode_bounds(top_z, insertions_z, params)
+    return lo_hi is not None and (lo_hi[1] - lo_hi[0]) * (1 - 2 * params.trim_fraction) >= params.narrowest_min_m
+
+
 def internode_points(
     stem_points: np.ndarray, insertions_z: list[float], params: StemParams = StemParams()
 ) -> tuple[np.ndarray, tuple[float, float]]:
@@ -231,15 +262,8 @@ def internode_points(
     """
     z = stem_points[:, 2]
     top = float(z.max()) if len(z) else 0.0
-    bounds = [*sorted(insertions_z)]
-    bounds = [b for b in bounds if b < top] + [top]
-    k = params.internode
-    if len(bounds) >= k + 1:
-        lo, hi = bounds[k - 1], bounds[k]
-    elif len(bounds) >= 2:
-        lo, hi = bounds[-2], bounds[-1]
-    else:
-        lo, hi = float(np.quantile(z, 0.25)), float(np.quantile(z, 0.75))
+    lo_hi = internode_bounds(top, insertions_z, params)
+    lo, hi = lo_hi if lo_hi is not None else (float(np.quantile(z, 0.25)), float(np.quantile(z, 0.75)))
     pad = (hi - lo) * params.trim_fraction
     sel = (z >= lo + pad) & (z <= hi - pad)
     return stem_points[sel], (lo + pad, hi - pad)
@@ -324,6 +348,11 @@ def stem_diameter(
     if len(stem_points) < params.min_points:
         msg = f"stem diameter needs at least {params.min_points} stem points, got {len(stem_points)}; the organ segmentation found no stem"
         raise TraitError(msg)
+    if params.apex_internode == "unobservable" and len(insertions_z) < params.internode + 1:
+        msg = (f"not observable: internode {params.internode} is the plant's youngest ({len(insertions_z)} leaf insertions found, "
+               "no node above it) and its stem lies inside the youngest leaf's sheath, within the depth noise of it; "
+               "StemParams(apex_internode='fit') measures it anyway (docs/traits.md)")
+        raise NotObservableError(msg)
     seg, (lo, hi) = internode_points(stem_points, insertions_z, params)
     if len(seg) < params.min_points:
         # the internode is too short (young plant) or occluded: widen to the lower stem half

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from phenorig.analysis.traits.stem import StemParams, blade_noise_sigma, fit_cylinder, noisy_circle, stem_diameter
+from phenorig.analysis.errors import NotObservableError
+from phenorig.analysis.traits.stem import StemParams, blade_noise_sigma, fit_cylinder, holds_a_window, noisy_circle, stem_diameter
 
 RNG = np.random.default_rng(7)
 
@@ -135,3 +136,19 @@ def test_blade_exclusion_drops_a_blade_base_fused_with_the_stem() -> None:
     ex = prov["blade_exclusion"]
     assert ex["dropped"] > 0 and ex["noise_sigma_m"] == pytest.approx(sigma, rel=0.35)
     assert ex["sigmas"] == StemParams().blade_exclusion_sigmas
+
+
+def test_internode_bounds_that_cannot_hold_a_window_are_flagged() -> None:
+    # a 16 mm 3rd internode holds the 4 mm window after trimming a fifth at each node; 3.3 mm (two
+    # leaf bases prolonged to nearly the same height, D435i M102 of the benchmark) does not
+    assert holds_a_window(0.1, [0.01, 0.02, 0.03, 0.046])
+    assert not holds_a_window(0.1, [0.01, 0.02, 0.03, 0.0333])
+    assert not holds_a_window(0.1, [])
+
+
+def test_the_youngest_internode_is_not_fitted_unless_asked() -> None:
+    pts = noisy_stem(0.003, 0.0015, 3000)
+    with pytest.raises(NotObservableError, match="internode 3 is the plant's youngest"):
+        stem_diameter(pts, [0.0, 0.005, 0.01])
+    d, _ = stem_diameter(pts, [0.0, 0.005, 0.01], StemParams(apex_internode="fit"))
+    assert d == pytest.approx(0.006, rel=0.1)

@@ -139,3 +139,18 @@ def test_stem_rings_take_the_fitted_stem_radius() -> None:
     assert sl[-1, 3] / sl[0, 3] == pytest.approx(slabs[-1, 3] / slabs[0, 3])  # taper kept
     assert np.allclose(stem_rings(slabs, float("nan")), slabs)  # no diameter: the tracker's rings
     assert slabs[0, 3] == 0.006  # input not modified
+
+
+def test_youngest_internode_diameter_is_not_observable_on_a_three_leaf_seedling() -> None:
+    # three leaves: the 3rd internode has no node above it, it is the apex inside the youngest
+    # leaf's sheath (stem.py module doc); the plant says so instead of fitting the sheath
+    m = plant("maize", 3, 4)
+    pts, _ = sample(m, 60_000, 0.0015, 4)
+    pt = measure_plant(pts, PlantParams())
+    assert pt.leaf_count == 3
+    assert np.isnan(pt.stem_diameter_m)
+    assert pt.provenance["stem_diameter_m"]["status"] == "not_observable"
+    assert pt.status.startswith("partial: ") and "stem_diameter_m: not observable: internode 3 is the plant's youngest" in pt.status
+    assert np.isfinite(pt.height_m) and np.isfinite(pt.stem_height_m) and np.isfinite(pt.total_leaf_area_m2)
+    fitted = measure_plant(pts, replace(PlantParams(), stem=replace(PlantParams().stem, apex_internode="fit")))
+    assert np.isfinite(fitted.stem_diameter_m) and fitted.status == "ok"
