@@ -40,8 +40,9 @@ class TraitError(AnalysisError):
 
 
 class NotObservableError(TraitError):
-    """The plant has the trait but the cloud cannot show it (a stem under the leaves from above, an
-    internode inside a leaf sheath); the value is NaN and the reason goes into the provenance."""
+    """The plant has the trait but the cloud cannot show it (an internode inside a leaf sheath); the
+    value is NaN, the reason goes into the status and the provenance, as for the traits a row's
+    top-down view cannot see (segment/row.py ``apply_unobservable``)."""
 
 
 class CampaignError(AnalysisError):

@@ -396,6 +396,7 @@ def _labels_stem_cylinder(v: np.ndarray, above: np.ndarray, stem: Stem, params: 
     small: list[np.ndarray] = []
     detached: list[np.ndarray] = []
     young: list[tuple[int, int]] = []  # (label, parent label)
+
     def short_reach(idx: np.ndarray) -> bool:
         return params.species == "maize" and float(np.max(dist[idx] - r[idx])) - stem.surface_tolerance_m - params.stem_margin_m < params.min_leaf_reach_m
 
@@ -412,7 +413,7 @@ def _labels_stem_cylinder(v: np.ndarray, above: np.ndarray, stem: Stem, params: 
             if short_reach(part):
                 # a tip the split found on a piece hugging the axis is no leaf: above the tracked stem
                 # it is the stem's apex, which the youngest leaf carried into its cluster (module doc
-                # step 4); below it, a fragment recovered like the others
+                # step 5); below it, a fragment recovered like the others
                 if float(np.median(v[part, 2])) > stem.top_z:
                     lab[part] = LABEL_STEM
                 else:

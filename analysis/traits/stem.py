@@ -40,8 +40,8 @@ fit. sigma is measured on the cloud itself, independently of the stem: a blade i
 so the spread of its points along the local normal is the fused depth noise; only near-vertical
 patches are used, since the stem wall is vertical and the ring of turntable views gives every
 vertical surface the same noise across it (a horizontal blade sees the depth noise
-foreshortened). Known limit: on a 3-4 leaf seedling the 3rd internode is the
-youngest one, wrapped by the steep young blades over its whole length; where the segmentation
+foreshortened). Known limit: on a 4-leaf seedling the 3rd internode is still a
+young one, wrapped by the steep young blades over its whole length; where the segmentation
 labels those blade bases stem and places their nodes 10-20 mm high, no window is clean and the
 diameter can stay 15-55 % high on 640x480 fused clouds.
 
@@ -347,6 +347,9 @@ def stem_diameter(
     (module doc)."""
     if len(stem_points) < params.min_points:
         msg = f"stem diameter needs at least {params.min_points} stem points, got {len(stem_points)}; the organ segmentation found no stem"
+        raise TraitError(msg)
+    if params.apex_internode not in ("unobservable", "fit"):
+        msg = f"StemParams.apex_internode {params.apex_internode!r} is unknown; use 'unobservable' or 'fit'"
         raise TraitError(msg)
     if params.apex_internode == "unobservable" and len(insertions_z) < params.internode + 1:
         msg = (f"not observable: internode {params.internode} is the plant's youngest ({len(insertions_z)} leaf insertions found, "

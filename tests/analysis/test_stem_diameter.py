@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from phenorig.analysis.errors import NotObservableError
+from phenorig.analysis.errors import NotObservableError, TraitError
 from phenorig.analysis.traits.stem import StemParams, blade_noise_sigma, fit_cylinder, holds_a_window, noisy_circle, stem_diameter
 
 RNG = np.random.default_rng(7)
@@ -152,3 +152,5 @@ def test_the_youngest_internode_is_not_fitted_unless_asked() -> None:
         stem_diameter(pts, [0.0, 0.005, 0.01])
     d, _ = stem_diameter(pts, [0.0, 0.005, 0.01], StemParams(apex_internode="fit"))
     assert d == pytest.approx(0.006, rel=0.1)
+    with pytest.raises(TraitError, match="apex_internode 'fitt' is unknown; use 'unobservable' or 'fit'"):
+        stem_diameter(pts, [0.0, 0.005, 0.01], StemParams(apex_internode="fitt"))
