@@ -205,8 +205,7 @@ def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str
             # nodes: the leaves' bases prolonged to the stem surface (extend_to_stem), else the segmentation's
             nodes = [lt.insertion_height_m for lt in out.leaves] if len(out.leaves) == seg.leaf_count else list(seg.insertions_z)
             node_source = "leaf bases prolonged to the stem" if len(out.leaves) == seg.leaf_count else "segmentation insertions"
-            top = float(stem_pts[:, 2].max()) if len(stem_pts) else 0.0
-            if not holds_a_window(top, nodes, params.stem) and holds_a_window(top, list(seg.insertions_z), params.stem):
+            if not holds_a_window(stem_pts, nodes, params.stem) and holds_a_window(stem_pts, list(seg.insertions_z), params.stem):
                 # a near-vertical young leaf's base prolonged to the wrong height: its node lands on a
                 # neighbour's and the internode shrinks to millimetres (D435i M102: 3.3 mm for a true
                 # 16 mm); where each blade leaves the stem zone is then the better node

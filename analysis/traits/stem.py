@@ -42,8 +42,8 @@ patches are used, since the stem wall is vertical and the ring of turntable view
 vertical surface the same noise across it (a horizontal blade sees the depth noise
 foreshortened). Known limit: on a 4-leaf seedling the 3rd internode is still a
 young one, wrapped by the steep young blades over its whole length; where the segmentation
-labels those blade bases stem and places their nodes 10-20 mm high, no window is clean and the
-diameter can stay 15-55 % high on 640x480 fused clouds.
+labels those blade bases stem and places their nodes 10-20 mm high, no window is clean (the
+benchmark's 4-leaf plants read -10 to +16 % through the 640x480 stores).
 
 The youngest internode (``apex_internode``): on a plant with no more leaves than ``internode``, the
 internode asked for has no node above it; it is the apex, wrapped over its whole length by the
@@ -241,12 +241,17 @@ def internode_bounds(top_z: float, insertions_z: list[float], params: StemParams
     return None
 
 
-def holds_a_window(top_z: float, insertions_z: list[float], params: StemParams = StemParams()) -> bool:
-    """Whether the internode the nodes bound is long enough for the narrowest window
+def _stem_top(stem_points: np.ndarray) -> float:
+    """Top of the internodes: the highest stem point (the youngest internode ends there)."""
+    return float(stem_points[:, 2].max()) if len(stem_points) else 0.0
+
+
+def holds_a_window(stem_points: np.ndarray, insertions_z: list[float], params: StemParams = StemParams()) -> bool:
+    """Whether the internode the nodes bound on this stem is long enough for the narrowest window
     (``narrowest_min_m``) once trimmed by ``trim_fraction`` at both nodes. Maize internodes above the
     2nd are centimetres long; two leaf insertions within a few millimetres of each other mean one of
     them is misplaced (traits/plant.py picks the segmentation's insertions then)."""
-    lo_hi = internode_bounds(top_z, insertions_z, params)
+    lo_hi = internode_bounds(_stem_top(stem_points), insertions_z, params)
     return lo_hi is not None and (lo_hi[1] - lo_hi[0]) * (1 - 2 * params.trim_fraction) >= params.narrowest_min_m
 
 
@@ -261,8 +266,7 @@ def internode_points(
     all to the middle of the stem.
     """
     z = stem_points[:, 2]
-    top = float(z.max()) if len(z) else 0.0
-    lo_hi = internode_bounds(top, insertions_z, params)
+    lo_hi = internode_bounds(_stem_top(stem_points), insertions_z, params)
     lo, hi = lo_hi if lo_hi is not None else (float(np.quantile(z, 0.25)), float(np.quantile(z, 0.75)))
     pad = (hi - lo) * params.trim_fraction
     sel = (z >= lo + pad) & (z <= hi - pad)
