@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from phenorig.analysis.errors import AnalysisError
-from phenorig.analysis.segment.row import RowParams, apply_unobservable, nadir_unobservable, split_row, top_down_view
+from phenorig.analysis.segment.row import RowParams, apply_unobservable, nadir_noise_ratio, nadir_unobservable, split_row, top_down_view
 from phenorig.analysis.traits.plant import PlantParams, PlantTraits, measure_plant
 from phenorig.analysis.traits.table import write_tables
 from phenorig.store import SessionReader
@@ -151,6 +151,8 @@ def analyze_session(store_path: str | Path, out_dir: str | Path, params: Analyze
         for i, rp in enumerate(split.plants):
             spacing = _local_spacing(positions, i)
             pp = replace(params.plant, species=species.get(rp.plant_id, species["*"]), ground_area_m2=spacing * params.inter_row_m)
+            if nadir:  # the blades' across-width noise from the views' rays (LeafParams.lateral_noise_ratio)
+                pp = replace(pp, leaf=replace(pp.leaf, lateral_noise_ratio=nadir_noise_ratio(rec.view_poses, np.median(points[rp.mask], axis=0))))
             pt = measure_plant(points[rp.mask], pp, plant_id=rp.plant_id, session_id=res.session_id)
             if nadir:
                 apply_unobservable(pt, nadir_unobservable(points[rp.mask], rp.foot_xy))
@@ -175,7 +177,8 @@ def analyze_session(store_path: str | Path, out_dir: str | Path, params: Analyze
         "store": str(store_path),
         "session_id": res.session_id,
         "kind": res.kind,
-        "reconstruction": {k: rec.report.get(k) for k in ("rig", "camera", "deproject", "plant_points", "soil_plane", "total_s")},
+        "reconstruction": {k: rec.report.get(k) for k in ("rig", "camera", "deproject", "plant_points", "soil_plane", "total_s")}
+        | {"view_poses_cam2plant": [np.round(p, 6).tolist() for p in rec.view_poses]},
         "problems": res.problems,
     }
     out.mkdir(parents=True, exist_ok=True)

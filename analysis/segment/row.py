@@ -314,6 +314,33 @@ def top_down_view(view_poses: list[np.ndarray] | np.ndarray, params: Observabili
     return bool(-fwd[2] >= np.cos(np.radians(params.max_tilt_deg)))
 
 
+def nadir_noise_ratio(view_poses: list[np.ndarray] | np.ndarray, point: np.ndarray, max_off_axis_deg: float = 45.0) -> float:
+    """Across-blade noise variance relative to the blade-normal one for a plant at ``point`` under
+    top-down cameras (``LeafParams.lateral_noise_ratio``).
+
+    Depth noise runs along the viewing rays. Over the views that see ``point`` (ray within
+    ``max_off_axis_deg`` of the optical axis: a D435i's depth field is 87 x 58 deg) the rays' second
+    moment D = E[d d^T] splits into a horizontal part, where a blade's lateral direction lies, and the
+    vertical part, which the blade-normal scatter of a cross-section measures: the ratio is
+    (D_xx + D_yy) / 2 / D_zz. The simulated row (36 views along 1.7 m at 1.1 m): 0.11, where a
+    turntable's 25 deg views would give 2.3; there the isotropic 1 is what the benchmark bears out,
+    so this is for top-down sessions only (:func:`top_down_view`).
+
+    A per-cross-section model (lateral and normal directions through D) was tried and did not remove
+    the row's width bias (-6.8 % against -2.1 %): the blade-normal scatter of a tilted section holds
+    more than its share of the vertical noise (the blade's own curvature within the slice)."""
+    poses = np.asarray(view_poses, dtype=np.float64).reshape(-1, 4, 4)
+    if len(poses) == 0 or not np.isfinite(point).all():
+        return 1.0
+    d = np.asarray(point, dtype=np.float64)[None, :3] - poses[:, :3, 3]
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    seen = np.einsum("ij,ij->i", d, poses[:, :3, 2]) >= np.cos(np.radians(max_off_axis_deg))
+    if not seen.any():
+        return 1.0
+    D = d[seen].T @ d[seen] / int(seen.sum())
+    return float(0.5 * (D[0, 0] + D[1, 1]) / max(D[2, 2], 1e-12))
+
+
 def nadir_unobservable(points: np.ndarray, foot_xy: np.ndarray,
                        params: ObservabilityParams = ObservabilityParams()) -> dict[str, str]:
     """Traits of one plant (its row cloud, z up, ground z = 0) that a top-down camera could not

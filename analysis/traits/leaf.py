@@ -45,6 +45,12 @@ class LeafParams:
     min_points: int = 30
     width_window: int = 7  # running median over this many slices (35 mm) before the max width
     width_estimator: str = "variance"  # or "cumulant" or "edge"; see _spread_width (fused clouds have in-plane noise)
+    # the across-blade (in-plane) noise variance as a multiple of the blade-normal noise variance each
+    # cross-section measures. 1: isotropic, right for fused turntable clouds (views from every azimuth:
+    # maize width bias -1.2 % on the benchmark; 2 would read -7.5 %). A top-down platform camera's
+    # depth noise runs along near-vertical rays and leaves a blade's horizontal lateral direction
+    # almost alone; phenorig analyze sets this from the views there (segment.row.nadir_noise_ratio)
+    lateral_noise_ratio: float = 1.0
     max_profile_points: int = 12000  # widths are variances: a random subset of a dense leaf measures the same
     midrib: str = "geodesic"  # or "polynomial" (seed 002)
     polynomial_degree: int = 3
@@ -68,6 +74,11 @@ class LeafParams:
     # Kinect v2's mixed margin pixels, whose loss had widths -10 %). Left for clouds from elsewhere
     # with a measured bias (bench/accuracy.py --mode clouds --margin-offset-mm).
     margin_offset_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.lateral_noise_ratio) and self.lateral_noise_ratio >= 0):
+            msg = f"lateral_noise_ratio must be a finite number >= 0 (1 = isotropic noise), got {self.lateral_noise_ratio}"
+            raise ValueError(msg)
 
 
 @dataclass(frozen=True)
@@ -195,7 +206,7 @@ def width_profile(points: np.ndarray, mid: Midrib, params: LeafParams) -> Profil
 
     Widths come from the spread of the points, ``W = sqrt(12 (var - noise var))`` (points uniform
     across a blade of width W), the noise variance being the scatter about a parabola fitted to the
-    cross-section; the developed width measures the lateral coordinate along that parabola, the chord
+    cross-section (normal to the blade) times ``params.lateral_noise_ratio``; the developed width measures the lateral coordinate along that parabola, the chord
     straight across. The tilt averages the parabola's surface normal across the blade, so a V-folded
     blade counts both halves as the truth's per-triangle normals do. Tiny slices use the quantile range.
     """
@@ -228,7 +239,7 @@ def width_profile(points: np.ndarray, mid: Midrib, params: LeafParams) -> Profil
             tt = np.linspace(lat.min(), lat.max(), 33)
             arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(tt), np.diff(np.polyval(c2, tt))))])
             a = np.interp(lat, tt, arc)
-            noise_var = float(np.var(nor - np.polyval(c2, lat)))
+            noise_var = float(np.var(nor - np.polyval(c2, lat))) * params.lateral_noise_ratio
             widths[k] = _spread_width(a, noise_var, params.width_estimator)
             chords[k] = _spread_width(lat, noise_var, params.width_estimator)
         else:
@@ -477,7 +488,7 @@ def leaf_traits(
         outline=np.vstack([full_edges, np.repeat(tip[None, None, :], 2, axis=1)]),
         provenance={
             "length_m": {"method": f"midrib_{mid.method}", "source": "seed 002 §2.2.4", "voxel_m": params.voxel_m, "k": params.k, "bin_m": params.bin_m},
-            "max_width_m": {"method": "max_running_median_chord", "slice_m": params.slice_m, "width_estimator": params.width_estimator, "window_slices": params.petiole_width_window if params.petiole else params.width_window, "margin_offset_m": params.margin_offset_m},
+            "max_width_m": {"method": "max_running_median_chord", "slice_m": params.slice_m, "width_estimator": params.width_estimator, "lateral_noise_ratio": params.lateral_noise_ratio, "window_slices": params.petiole_width_window if params.petiole else params.width_window, "margin_offset_m": params.margin_offset_m},
             "area_m2": _area_provenance(params, ext),
             "area_lxw_m2": {"method": "L_x_W", "source": "seed 001"},
             "area_075lxw_m2": {"method": "0.75_L_x_W", "source": "seed 004 eq. 1"},
@@ -506,7 +517,8 @@ def _area_provenance(params: LeafParams, ext: float) -> dict:
     method = area_method(params)
     auto = {"selected_by": "auto (strip for strap leaves, mls for petiolate blades)"} if params.area == "auto" else {}
     if method == "strip":
-        return {"method": "strip_integral", "slice_m": params.slice_m, "width_estimator": params.width_estimator, **auto}
+        return {"method": "strip_integral", "slice_m": params.slice_m, "width_estimator": params.width_estimator,
+                "lateral_noise_ratio": params.lateral_noise_ratio, **auto}
     if method == "poisson":
         return {"method": "poisson_trimmed", "source": "seed 004 §2.4", "depth": params.poisson_depth, "density_quantile": params.poisson_density_quantile, "trim_m": params.poisson_trim_m, **auto}
     return {**surface.provenance(params.mls), "stem_extension_m": round(ext, 5), **auto}

@@ -5,8 +5,9 @@ from __future__ import annotations
 import re
 
 import numpy as np
+import pytest
 
-from phenorig.analysis.segment.row import NADIR_STEM_TRAITS, nadir_unobservable, top_down_view
+from phenorig.analysis.segment.row import NADIR_STEM_TRAITS, nadir_noise_ratio, nadir_unobservable, top_down_view
 
 
 def _plant(stem_from_m: float, rng: np.random.Generator) -> np.ndarray:
@@ -64,3 +65,30 @@ def test_unobservable_stem_replaces_the_segmentation_failure_in_the_status():
     assert "organ segmentation found no stem" not in pt.status
     assert pt.provenance["stem_height_m"]["status"] == "not_observable"
     assert np.isfinite(pt.height_m)  # the other traits are kept
+
+
+def _looking_at(centre: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """cam2world pose at ``centre`` with its z axis (optical axis) towards ``target``."""
+    z = target - centre
+    z = z / np.linalg.norm(z)
+    x = np.cross([0.0, 0.0, 1.0], z) if abs(z[2]) < 0.99 else np.array([1.0, 0.0, 0.0])
+    x = x / np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.c_[x, np.cross(z, x), z]
+    T[:3, 3] = centre
+    return T
+
+
+def test_nadir_noise_ratio_follows_the_ray_geometry():
+    """Views straight down every 5 cm along a 1.7 m track at 1.1 m: the rays that see a plant under
+    the track are near vertical and the across-blade noise is a tenth of the normal one. A
+    turntable's ring of views at 25 deg elevation gives cos^2(25) / 2 / sin^2(25) = 2.3 instead
+    (the reason the ratio is applied to top-down sessions only). Unseen points keep 1."""
+    track = [_looking_at(np.array([x, 0.0, 1.1]), np.array([x, 0.0, 0.0])) for x in np.arange(-0.85, 0.851, 0.05)]
+    r = nadir_noise_ratio(track, np.array([0.0, 0.0, 0.1]))
+    assert 0.05 < r < 0.2
+    ring = [_looking_at(0.8 * np.array([np.cos(a), np.sin(a), 0.0]) + [0, 0, 0.8 * np.tan(np.radians(25))], np.zeros(3))
+            for a in np.radians(np.arange(0, 360, 10))]
+    e = np.radians(25)
+    assert nadir_noise_ratio(ring, np.zeros(3)) == pytest.approx(np.cos(e) ** 2 / 2 / np.sin(e) ** 2, rel=1e-6)
+    assert nadir_noise_ratio(track, np.array([5.0, 5.0, 0.0])) == 1.0

@@ -130,3 +130,26 @@ def test_leaf_poisson_area_method() -> None:
 def test_leaf_too_small_is_a_typed_error() -> None:
     with pytest.raises(TraitError, match="too small"):
         leaf_traits(RNG.random((10, 3)) * 0.01, np.zeros(2))
+
+
+def test_lateral_noise_ratio_takes_anisotropic_noise_off_the_width() -> None:
+    """A 20 mm blade rising at 40 deg under a top-down camera: 3 mm of depth noise along the
+    vertical, 0.5 mm across. The blade-normal scatter then holds most of the vertical noise; taking
+    as much off the across-blade spread (isotropic, ratio 1) reads the blade ~8 % narrow, the ray
+    geometry's ratio (var across / var normal) reads it right."""
+    rng = np.random.default_rng(7)
+    n = 30_000
+    s, t = rng.uniform(0, 0.15, n), rng.uniform(-0.01, 0.01, n)
+    tl = np.radians(40.0)
+    pts = np.c_[0.01 + s * np.cos(tl), t, 0.05 + s * np.sin(tl)]
+    pts += np.c_[rng.normal(0, 0.0005, (n, 2)), rng.normal(0, 0.003, n)]
+    var_across = 0.0005**2
+    var_normal = 0.003**2 * np.cos(tl) ** 2 + 0.0005**2 * np.sin(tl) ** 2
+    iso = leaf_traits(pts, np.zeros(2))
+    aniso = leaf_traits(pts, np.zeros(2), LeafParams(lateral_noise_ratio=var_across / var_normal))
+    assert iso.max_width_m < 0.02 * 0.95
+    assert aniso.max_width_m == pytest.approx(0.02, rel=0.04)
+    assert aniso.area_m2 > iso.area_m2
+    assert aniso.provenance["max_width_m"]["lateral_noise_ratio"] == pytest.approx(var_across / var_normal)
+    with pytest.raises(ValueError, match="lateral_noise_ratio"):
+        LeafParams(lateral_noise_ratio=-0.1)
