@@ -10,6 +10,7 @@ ground (or lowest point) at z = 0, and measured as one plant. Writes ``traits.cs
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -26,6 +27,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--species", choices=("maize", "sugar_beet"), default="maize")
     parser.add_argument("--plant-id", default=None, help="plant id for the tables (default: the file name)")
     parser.add_argument("--no-preview", action="store_true", help="skip the PNG preview")
+    parser.add_argument(
+        "--lateral-noise-ratio", type=float, default=1.0, metavar="R",
+        help="across-blade noise variance / blade-normal noise variance (default 1: a cloud fused from all sides); "
+        "a cloud from a top-down camera has less, about 0.1 for a D435i at 1.1 m (docs/traits.md, max_width_m)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -35,10 +41,15 @@ def run(args: argparse.Namespace) -> int:
     from phenorig.analysis.session import write_outputs
     from phenorig.analysis.traits.plant import PlantParams, measure_plant
 
+    try:
+        params = replace(PlantParams(), species=args.species)
+        params = replace(params, leaf=replace(params.leaf, lateral_noise_ratio=args.lateral_noise_ratio))
+    except ValueError as e:
+        print(f"error: --lateral-noise-ratio: {e}", file=sys.stderr)
+        return 2
     path = Path(args.file)
     loaded = read_cloud(path, units=args.units, up_axis=None if args.up == "auto" else args.up)
     points = np.asarray(loaded.cloud.points, dtype=np.float64)
-    params = replace(PlantParams(), species=args.species)
     pid = args.plant_id or path.stem
     pt = measure_plant(points, params, plant_id=pid)
     out = Path(args.out)

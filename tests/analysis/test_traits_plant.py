@@ -106,6 +106,22 @@ def test_traits_cli_on_a_text_file_in_mm(tmp_path: Path, maize5: tuple[np.ndarra
         row = next(csv.DictReader(fh))
     assert int(row["leaf_count"]) == truth["leaf_count"]
     assert float(row["height_m"]) == pytest.approx(truth["height_m"], rel=0.03)
+    prov = json.loads((out / "traits.provenance.json").read_text())
+    assert prov["plants"][0]["traits"]["leaves"]["max_width_m"]["lateral_noise_ratio"] == 1.0
+
+
+def test_traits_cli_lateral_noise_ratio(tmp_path: Path, maize5: tuple[np.ndarray, dict], capsys: pytest.CaptureFixture[str]) -> None:
+    """A top-down scanner's cloud: a smaller across-blade noise is passed through to the widths (and
+    recorded); a negative ratio is refused before the file is read."""
+    pts, _ = maize5
+    f = tmp_path / "plant.xyz"
+    np.savetxt(f, pts[::2], fmt="%.6f")
+    rc = main(["traits", str(f), "--out", str(tmp_path / "a"), "--up", "z", "--lateral-noise-ratio", "0.2", "--no-preview"])
+    assert rc in (0, 3)
+    prov = json.loads((tmp_path / "a" / "traits.provenance.json").read_text())
+    assert prov["plants"][0]["traits"]["leaves"]["max_width_m"]["lateral_noise_ratio"] == 0.2
+    assert main(["traits", str(tmp_path / "missing.xyz"), "--out", str(tmp_path / "b"), "--lateral-noise-ratio", "-1"]) == 2
+    assert "error: --lateral-noise-ratio: lateral_noise_ratio must be a finite number >= 0" in capsys.readouterr().err
 
 
 def test_analyze_a_missing_store_fails_cleanly(tmp_path: Path) -> None:
