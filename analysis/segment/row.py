@@ -326,9 +326,10 @@ def nadir_noise_ratio(view_poses: list[np.ndarray] | np.ndarray, point: np.ndarr
     turntable's 25 deg views would give 2.3; there the isotropic 1 is what the benchmark bears out,
     so this is for top-down sessions only (:func:`top_down_view`).
 
-    A per-cross-section model (lateral and normal directions through D) was tried and did not remove
-    the row's width bias (-6.8 % against -2.1 %): the blade-normal scatter of a tilted section holds
-    more than its share of the vertical noise (the blade's own curvature within the slice)."""
+    A per-cross-section model (each slice's lateral and normal directions through D) was tried on
+    the benchmark row and removed less of the width bias (mean per-leaf error -6.8 %, against -2.2 %
+    with this ratio and -12.4 % with 1): a tilted section's blade-normal scatter holds more of the
+    vertical noise than D predicts, presumably the blade's own curvature within the slice."""
     poses = np.asarray(view_poses, dtype=np.float64).reshape(-1, 4, 4)
     if len(poses) == 0 or not np.isfinite(point).all():
         return 1.0

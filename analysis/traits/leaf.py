@@ -206,8 +206,9 @@ def width_profile(points: np.ndarray, mid: Midrib, params: LeafParams) -> Profil
 
     Widths come from the spread of the points, ``W = sqrt(12 (var - noise var))`` (points uniform
     across a blade of width W), the noise variance being the scatter about a parabola fitted to the
-    cross-section (normal to the blade) times ``params.lateral_noise_ratio``; the developed width measures the lateral coordinate along that parabola, the chord
-    straight across. The tilt averages the parabola's surface normal across the blade, so a V-folded
+    cross-section (normal to the blade) times ``params.lateral_noise_ratio`` (the across-blade noise
+    relative to that); the developed width measures the lateral coordinate along that parabola, the
+    chord straight across. The tilt averages the parabola's surface normal across the blade, so a V-folded
     blade counts both halves as the truth's per-triangle normals do. Tiny slices use the quantile range.
     """
     s, off, seg = develop(points, mid.polyline)
