@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from phenorig.analysis.errors import AnalysisError
-from phenorig.analysis.segment.row import RowParams, apply_unobservable, nadir_noise_ratio, nadir_unobservable, split_row, top_down_view
+from phenorig.analysis.segment.row import RowParams, apply_unobservable, nadir_unobservable, row_plant_params, split_row, top_down_view
 from phenorig.analysis.traits.plant import PlantParams, PlantTraits, measure_plant
 from phenorig.analysis.traits.table import write_tables
 from phenorig.store import SessionReader
@@ -151,8 +151,7 @@ def analyze_session(store_path: str | Path, out_dir: str | Path, params: Analyze
         for i, rp in enumerate(split.plants):
             spacing = _local_spacing(positions, i)
             pp = replace(params.plant, species=species.get(rp.plant_id, species["*"]), ground_area_m2=spacing * params.inter_row_m)
-            if nadir:  # the blades' across-width noise from the views' rays (LeafParams.lateral_noise_ratio)
-                pp = replace(pp, leaf=replace(pp.leaf, lateral_noise_ratio=nadir_noise_ratio(rec.view_poses, np.median(points[rp.mask], axis=0))))
+            pp = row_plant_params(pp, points[rp.mask], rec.view_poses)
             pt = measure_plant(points[rp.mask], pp, plant_id=rp.plant_id, session_id=res.session_id)
             if nadir:
                 apply_unobservable(pt, nadir_unobservable(points[rp.mask], rp.foot_xy))

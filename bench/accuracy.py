@@ -191,7 +191,7 @@ def _run_case_clouds(case: dict[str, Any], work: str, leaf_area: str | None, mar
 def _row_from_cloud(case: dict[str, Any], ply: Path, sim_dir: Path, params: Any) -> list[dict[str, Any]]:
     """Clouds mode on a row: the fused row cloud of an earlier stores run, split again into plants
     (ids in the spec's order, as the session metadata lists them) and measured."""
-    from phenorig.analysis.segment.row import apply_unobservable, nadir_noise_ratio, nadir_unobservable, split_row
+    from phenorig.analysis.segment.row import apply_unobservable, nadir_unobservable, row_plant_params, split_row
     from phenorig.analysis.traits.plant import measure_plant
 
     ids = [p["id"] for p in json.loads((sim_dir / "manifest.json").read_text())["spec"]["plants"]]
@@ -202,10 +202,7 @@ def _row_from_cloud(case: dict[str, Any], ply: Path, sim_dir: Path, params: Any)
     for rp in split_row(pts, ids).plants:
         tf = sim_dir / rp.plant_id / "truth.json"
         truth = json.loads(tf.read_text()) if tf.exists() else None
-        pp = params
-        if poses:  # as phenorig analyze does for a top-down session (analysis/session.py)
-            pp = replace(params, leaf=replace(params.leaf, lateral_noise_ratio=nadir_noise_ratio(poses, np.median(pts[rp.mask], axis=0))))
-        p = measure_plant(pts[rp.mask], pp, plant_id=rp.plant_id)
+        p = measure_plant(pts[rp.mask], row_plant_params(params, pts[rp.mask], poses), plant_id=rp.plant_id)
         # the benchmark's row camera looks straight down (seed 003 §2.1): stem traits it cannot see
         # are reported as not observable, not scored
         apply_unobservable(p, nadir_unobservable(pts[rp.mask], rp.foot_xy))

@@ -112,6 +112,10 @@ class OrganParams:
     stem_margin_m: float = 0.003  # maize: leaves are clustered beyond the stem shell + this margin
     attach_max_m: float = 0.03  # a leaf reaches within this of the stem surface (else: a neighbour's leaf, noise)
     detached_join_m: float = 0.04  # sugar beet: an unattached leaf-sized cluster this close to the plant's organs is a blade on an unresolved petiole; 0: off
+    # a plant split off a row (segment.row gave this plant its clusters by their lowest end): a
+    # leaf-sized cluster that does not reach the stem is one of its leaves whose base the upper leaves
+    # hide from the top-down camera, not a neighbour's leaf; phenorig analyze sets it on rows
+    detached_leaves: bool = False
     split: str = "persistence"  # how a cluster holding several leaves is split; or "geodesic", "region_growing"
     tip_persistence_m: float = 0.012  # a leaf tip stands this far (geodesically) above where it meets another leaf
     source_band_m: float = 0.003  # geodesic sources: cluster points this close to the stem zone
@@ -431,6 +435,11 @@ def _labels_stem_cylinder(v: np.ndarray, above: np.ndarray, stem: Stem, params: 
         other = _touching_label(v, lab, label, exclude=(parent,), radius=params.cluster_radius_m, min_contacts=params.min_attachment_points)
         if other is not None:
             lab[lab == label] = other
+    if params.detached_leaves:
+        for idx in detached:
+            lab[idx] = next_label
+            next_label += 1
+        detached = []
     if params.species == "sugar_beet" and params.detached_join_m > 0 and detached and (lab >= LABEL_STEM).any():
         # a beet petiole thinner than the camera resolves (a 640x480 D435i at 0.8 m: 2 mm per pixel,
         # the 1-px edge erosion takes a 4 mm petiole) leaves its blade unattached beside its

@@ -7,8 +7,11 @@ spacing touch their neighbours, and then DBSCAN returns one cluster for several 
 default ``method="stem_geodesic"`` does better: plants are anchored at their stem feet (clusters
 of points just above the ground, which are a few cm apart even when the canopies overlap) and every
 point goes to the plant it is connected to by the shortest path through the plant surface
-(multi-source Dijkstra on a radius graph); points not connected to any foot go to the horizontally
-nearest one. Feet closer than half the row's nominal spacing (the median gap between the feet
+(multi-source Dijkstra on a radius graph). A piece connected to no foot — under a top-down camera
+a leaf whose base the upper leaves hide — goes whole to the foot horizontally nearest its lowest
+end, where the leaf joins its stem (``detached="base"``; per point to the nearest foot, the old
+rule, cut such leaves where they reach past the midpoint between two plants: on seed 301's row
+4 of 10 plants lost or gained a leaf that way, the height of one read +60 %). Feet closer than half the row's nominal spacing (the median gap between the feet
 found on the ground) along the row are one plant, and a plant whose stem is not in view at all
 gets a virtual foot where the regular spacing puts it (:func:`_feet`). When fewer feet than plants
 are still seen the density method is used instead.
@@ -66,6 +69,7 @@ class RowParams:
     min_plant_points: int = 200
     column_seeds: bool = False  # seed every point above a foot (module doc: more points right, worse traits)
     column_radius_m: float = 0.04  # seed 003's 0.04 m; capped at 0.3 x the distance to the nearest other foot
+    detached: str = "base"  # points connected to no foot: "base" per component by its lowest end, "nearest" per point
 
 
 @dataclass(frozen=True)
@@ -198,6 +202,19 @@ def _column_seeds(v: np.ndarray, feet: list[np.ndarray], foot_xy: np.ndarray, pa
     return out
 
 
+def _detached_owner(v: np.ndarray, miss: np.ndarray, foot_xy: np.ndarray, params: RowParams) -> np.ndarray:
+    """Owners of the points connected to no foot (in ``miss`` order)."""
+    if params.detached == "nearest":
+        return np.linalg.norm(v[miss, None, :2] - foot_xy[None], axis=2).argmin(axis=1)
+    comp = radius_components(v, params.graph_radius_m, miss)
+    out = np.empty(len(v), dtype=np.int64)
+    for c in np.unique(comp[miss]):
+        sel = np.flatnonzero(comp == c)
+        low = sel[np.argsort(v[sel, 2])[: max(3, len(sel) // 10)]]
+        out[sel] = int(np.linalg.norm(foot_xy - np.median(v[low, :2], axis=0), axis=1).argmin())
+    return out[miss]
+
+
 def _density_bbox(v: np.ndarray, along: np.ndarray, params: RowParams) -> np.ndarray:
     """seed 003 §2.3: DBSCAN, then merge clusters whose along-row centre lies in another's box."""
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(v))
@@ -253,9 +270,8 @@ def split_row(points: np.ndarray, plant_ids: list[str] | None = None, params: Ro
                 problems.append(f"{sum(virtual)} plant(s) with no stem in view placed by the row's regular spacing")
             lab = geodesic_assign(v, sources, params.graph_radius_m)
             miss = lab < 0
-            if miss.any():  # not connected to any foot: the horizontally nearest foot
-                d = np.linalg.norm(v[miss, None, :2] - foot_xy[None], axis=2)
-                lab[miss] = d.argmin(axis=1)
+            if miss.any():
+                lab[miss] = _detached_owner(v, miss, foot_xy, params)
     if method == "density_bbox":
         lab = _density_bbox(v, along, params)
     elif method != "stem_geodesic":
@@ -305,13 +321,13 @@ NADIR_STEM_TRAITS = ("stem_diameter_m", "stem_height_m")
 
 def top_down_view(view_poses: list[np.ndarray] | np.ndarray, params: ObservabilityParams = ObservabilityParams()) -> bool:
     """True when the cameras (cam2row 4x4 poses, z forward) look straight down within
-    ``max_tilt_deg`` on average: seed 003's mount (camera z perpendicular to the ground)."""
+    ``max_tilt_deg``, the median view: seed 003's mount (camera z perpendicular to the ground). Per
+    view, not the mean direction: a ring of oblique views about a plant averages to straight down."""
     poses = np.asarray(view_poses, dtype=np.float64).reshape(-1, 4, 4)
     if len(poses) == 0:
         return False
-    fwd = poses[:, :3, 2].mean(axis=0)
-    fwd = fwd / (np.linalg.norm(fwd) or 1.0)
-    return bool(-fwd[2] >= np.cos(np.radians(params.max_tilt_deg)))
+    fwd = poses[:, :3, 2] / np.maximum(np.linalg.norm(poses[:, :3, 2], axis=1, keepdims=True), 1e-12)
+    return bool(np.median(-fwd[:, 2]) >= np.cos(np.radians(params.max_tilt_deg)))
 
 
 def nadir_noise_ratio(view_poses: list[np.ndarray] | np.ndarray, point: np.ndarray, max_off_axis_deg: float = 45.0) -> float:
@@ -340,6 +356,20 @@ def nadir_noise_ratio(view_poses: list[np.ndarray] | np.ndarray, point: np.ndarr
         return 1.0
     D = d[seen].T @ d[seen] / int(seen.sum())
     return float(0.5 * (D[0, 0] + D[1, 1]) / max(D[2, 2], 1e-12))
+
+
+def row_plant_params(params: Any, points: np.ndarray, view_poses: list[np.ndarray] | np.ndarray | None) -> Any:
+    """A row plant's ``PlantParams`` (phenorig.analysis.traits.plant) from the session's: its organ
+    segmentation keeps the leaves that do not reach the stem (``OrganParams.detached_leaves``: the
+    split gave them to it), and under top-down cameras (``view_poses``, :func:`top_down_view`) its
+    widths take the across-blade noise of the views' rays (:func:`nadir_noise_ratio`)."""
+    from dataclasses import replace
+
+    out = replace(params, organs=replace(params.organs, detached_leaves=True))
+    if view_poses is not None and len(view_poses) and top_down_view(view_poses):
+        ratio = nadir_noise_ratio(view_poses, np.median(np.asarray(points, dtype=np.float64).reshape(-1, 3), axis=0))
+        out = replace(out, leaf=replace(out.leaf, lateral_noise_ratio=ratio))
+    return out
 
 
 def nadir_unobservable(points: np.ndarray, foot_xy: np.ndarray,

@@ -7,7 +7,8 @@ import re
 import numpy as np
 import pytest
 
-from phenorig.analysis.segment.row import NADIR_STEM_TRAITS, nadir_noise_ratio, nadir_unobservable, top_down_view
+from phenorig.analysis.segment.row import NADIR_STEM_TRAITS, nadir_noise_ratio, nadir_unobservable, row_plant_params, top_down_view
+from phenorig.analysis.traits.plant import PlantParams
 
 
 def _plant(stem_from_m: float, rng: np.random.Generator) -> np.ndarray:
@@ -92,3 +93,6 @@ def test_nadir_noise_ratio_follows_the_ray_geometry():
     e = np.radians(25)
     assert nadir_noise_ratio(ring, np.zeros(3)) == pytest.approx(np.cos(e) ** 2 / 2 / np.sin(e) ** 2, rel=1e-6)
     assert nadir_noise_ratio(track, np.array([5.0, 5.0, 0.0])) == 1.0
+    pts = np.array([[0.0, 0.0, 0.05], [0.0, 0.0, 0.15]])
+    assert row_plant_params(PlantParams(), pts, track).leaf.lateral_noise_ratio == pytest.approx(r)
+    assert row_plant_params(PlantParams(), pts, ring).leaf.lateral_noise_ratio == 1.0  # not a top-down view

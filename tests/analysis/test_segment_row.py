@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from test_segment_organs import plant, sample
 
 from phenorig.analysis.errors import SegmentationError
-from phenorig.analysis.segment.row import RowParams, split_row
+from phenorig.analysis.segment.organs import LABEL_SCENE, OrganParams, segment_organs
+from phenorig.analysis.segment.row import RowParams, row_plant_params, split_row
+from phenorig.analysis.traits.plant import PlantParams
 
 
 def row(n: int, spacing: float = 0.13) -> tuple[np.ndarray, np.ndarray, list[float]]:
@@ -54,3 +58,51 @@ def test_count_mismatch_is_reported_not_fatal() -> None:
 def test_empty_row_is_a_typed_error() -> None:
     with pytest.raises(SegmentationError, match="nothing to split"):
         split_row(np.zeros((10, 3)), ["A"])
+
+
+def _row_with_a_hidden_leaf_base(spacing: float = 0.16) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Three 5-leaf maize; plant B's leaf reaching farthest towards C has no point within 4 cm of
+    B's axis, as when the upper leaves hide its base from a top-down camera. Returns the points,
+    each point's plant, and the mask of that leaf."""
+    clouds, owner, labs = [], [], []
+    for i in range(3):
+        p, lab = sample(plant("maize", 5, 60 + i), 25_000, 0.001, i)
+        p[:, 0] += spacing * i
+        clouds.append(p)
+        owner.append(np.full(len(p), i))
+        labs.append(lab)
+    pts, own, lab = np.vstack(clouds), np.concatenate(owner), np.concatenate(labs)
+    on_b = own == 1
+    k = max((k for k in np.unique(lab[on_b]) if k >= 2), key=lambda k: pts[on_b & (lab == k), 0].max())
+    leaf = on_b & (lab == k)
+    keep = ~(leaf & (np.linalg.norm(pts[:, :2] - [spacing, 0.0], axis=1) < 0.04))
+    return pts[keep], own[keep], leaf[keep]
+
+
+def test_a_leaf_cut_off_its_plant_goes_whole_to_the_plant_under_its_base() -> None:
+    """No path over the surface joins the leaf to any foot, and it reaches past the midpoint
+    towards the next plant: it goes whole to the foot nearest its lowest end (its base), where
+    the per-point nearest foot (``detached="nearest"``, the old rule) cut it in two."""
+    pts, own, leaf = _row_with_a_hidden_leaf_base()
+    assert (pts[leaf, 0] - 0.16).max() > 0.08  # beyond the midpoint between the feet
+    split = split_row(pts, ["A", "B", "C"])
+    assert split.plants[1].mask[leaf].all()
+    assert all(np.mean(own[p.mask] == p.index) > 0.9 for p in split.plants)
+    old = split_row(pts, ["A", "B", "C"], RowParams(detached="nearest"))
+    assert np.mean(old.plants[1].mask[leaf]) < 0.8
+
+
+def test_row_plants_keep_their_detached_leaves() -> None:
+    """The organ segmentation of a lone plant drops a leaf that does not reach its stem (a
+    neighbour's, or noise); a row plant keeps it (``OrganParams.detached_leaves``, set by
+    ``row_plant_params``): the split gave it to this plant."""
+    pts, own, leaf = _row_with_a_hidden_leaf_base()
+    b = own == 1
+    lone = segment_organs(pts[b], OrganParams(species="maize"))
+    assert np.all(lone.labels[leaf[b]] == LABEL_SCENE)
+    params = row_plant_params(PlantParams(), pts[b], None)
+    assert params.organs.detached_leaves and params.leaf.lateral_noise_ratio == 1.0  # no views: no noise model
+    seg = segment_organs(pts[b], replace(params.organs, species="maize"))
+    assert seg.leaf_count == lone.leaf_count + 1
+    found = seg.labels[leaf[b]]
+    assert np.mean(found == np.bincount(found).argmax()) > 0.95 and found.max() >= 2
