@@ -27,6 +27,16 @@ class CanopyParams:
     # maize: hull, breadth and max canopy area take each leaf margin averaged over this many
     # successive cross-sections (:func:`smooth_outline`); 0 or 1 keeps the raw chord ends
     hull_smooth_slices: int = 3
+    # projected area with measured leaves: "outlines" (the leaves' noise-free outlines: a fused
+    # multi-view cloud's noise widens its silhouette) or "grid" (seed 003's 1 mm grid occupancy of
+    # the points, as seed 003 measured its top-down clouds: a top-down camera's depth noise runs
+    # along the vertical and leaves the silhouette alone; segment.row.row_plant_params sets it there)
+    projected: str = "outlines"
+
+    def __post_init__(self) -> None:
+        if self.projected not in ("outlines", "grid"):
+            msg = f"CanopyParams.projected {self.projected!r} is not one of outlines, grid"
+            raise ValueError(msg)
 
 
 def _hull2d(xy: np.ndarray) -> np.ndarray:

@@ -115,6 +115,8 @@ def _canopy(out: PlantTraits, plant_pts: np.ndarray, stem_pts: np.ndarray, param
             setattr(out, name, r[0])
             prov[name] = {**r[1], "points": "leaf outlines + stem", "outline_smooth_slices": smooth,
                           "alternatives": {"point_cloud": alt.get(name)}}
+    if params.canopy.projected == "grid":  # the point-based value above stands (CanopyParams.projected)
+        return
     r = attempt("projected_area_m2", lambda: projected_area_outlines(outlines, stem_pts, params.canopy))
     if r is not None:
         out.projected_area_m2 = r[0]

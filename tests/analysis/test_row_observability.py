@@ -96,3 +96,26 @@ def test_nadir_noise_ratio_follows_the_ray_geometry():
     pts = np.array([[0.0, 0.0, 0.05], [0.0, 0.0, 0.15]])
     assert row_plant_params(PlantParams(), pts, track).leaf.lateral_noise_ratio == pytest.approx(r)
     assert row_plant_params(PlantParams(), pts, ring).leaf.lateral_noise_ratio == 1.0  # not a top-down view
+
+
+def test_row_plants_under_a_top_down_camera_take_the_grid_projected_area():
+    """``row_plant_params`` under nadir views picks seed 003's grid occupancy for the projected area;
+    measure_plant then reports that value and its provenance; an unknown choice is an error."""
+    from dataclasses import replace
+
+    from test_segment_organs import plant, sample
+
+    from phenorig.analysis.traits.canopy import CanopyParams
+    from phenorig.analysis.traits.plant import measure_plant
+
+    track = [_looking_at(np.array([x, 0.0, 1.1]), np.array([x, 0.0, 0.0])) for x in np.arange(-0.85, 0.851, 0.05)]
+    pts, _ = sample(plant("maize", 4, 3), 30_000, 0.001, 3)
+    params = row_plant_params(PlantParams(), pts, track)
+    assert params.canopy.projected == "grid" and PlantParams().canopy.projected == "outlines"
+    grid = measure_plant(pts, params)
+    outl = measure_plant(pts, replace(params, canopy=replace(params.canopy, projected="outlines")))
+    assert grid.provenance["projected_area_m2"]["method"] == "grid_occupancy_closed"
+    assert outl.provenance["projected_area_m2"]["method"] == "leaf_outline_raster"
+    assert grid.projected_area_m2 == pytest.approx(outl.provenance["projected_area_m2"]["alternatives"]["grid_occupancy_1mm"]["value"])
+    with pytest.raises(ValueError, match="outlines, grid"):
+        CanopyParams(projected="hull")
