@@ -74,6 +74,9 @@ class LeafParams:
     # Kinect v2's mixed margin pixels, whose loss had widths -10 %). Left for clouds from elsewhere
     # with a measured bias (bench/accuracy.py --mode clouds --margin-offset-mm).
     margin_offset_m: float = 0.0
+    # maize: a leaf based within this of the tracked stem top and more than this above its insertion
+    # height is prolonged down the stem to it (extend_down_stem: the youngest leaf's sheath); 0: off
+    sheath_tolerance_m: float = 0.005
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.lateral_noise_ratio) and self.lateral_noise_ratio >= 0):
@@ -402,11 +405,38 @@ def extend_to_stem(mid: Midrib, stem_xy: np.ndarray, stem_radius_m: float, looka
     return Midrib(poly2, mid.length_m + ext, mid.method + "+stem_extension"), ext
 
 
+def extend_down_stem(mid: Midrib, stem_xy: np.ndarray, stem_radius_m: float, insertion_z: float, stem_top_z: float,
+                     tolerance_m: float) -> tuple[Midrib, float]:
+    """Prolong the midrib of a leaf based at the stem top down the stem surface to its insertion
+    height; returns the new midrib and the added length.
+
+    The youngest maize leaf rises from its node 18 deg from vertical and wraps the stem as its
+    sheath up to the stem top. Its points reach down to the node outside the stem zone, but the
+    point nearest the axis, the midrib's base, is where it wraps the stem closest: at the tracked stem
+    top, 13-25 mm above the node on the D435i benchmark clouds (its length -5 % on average, -24 % on
+    the smallest), while the segmentation's insertion height (where the blade first leaves the stem
+    zone) lay within a few mm of the true node on 18 of 20 plants. Only a base within ``tolerance_m``
+    of the stem top and more than that above the insertion is moved: the older leaves' bases lie on
+    their nodes already (prolonged to every leaf, the rule read their lengths up to +24 %)."""
+    base = mid.polyline[0]
+    if base[2] < stem_top_z - tolerance_m or base[2] - insertion_z <= tolerance_m:
+        return mid, 0.0
+    rel = base[:2] - np.asarray(stem_xy, dtype=np.float64)
+    n = float(np.linalg.norm(rel))
+    u = rel / n if n > 1e-9 else np.array([1.0, 0.0])
+    foot = np.array([*(np.asarray(stem_xy, dtype=np.float64) + stem_radius_m * u), insertion_z])
+    ext = float(np.linalg.norm(base - foot))
+    return Midrib(np.vstack([foot, mid.polyline]), mid.length_m + ext, mid.method + "+sheath"), ext
+
+
 def leaf_traits(
-    points: np.ndarray, stem_xy: np.ndarray, params: LeafParams = LeafParams(), stem_radius_m: float | None = None
+    points: np.ndarray, stem_xy: np.ndarray, params: LeafParams = LeafParams(), stem_radius_m: float | None = None,
+    sheath: tuple[float, float] | None = None,
 ) -> LeafTraits:
     """All per-leaf traits of one leaf cloud (metres, levelled z-up). With ``stem_radius_m`` the midrib
-    is prolonged to the stem surface (:func:`extend_to_stem`) and the missing strip's area added."""
+    is prolonged to the stem surface (:func:`extend_to_stem`) and the missing strip's area added;
+    with ``sheath`` (maize: the segmentation's insertion height and the tracked stem top) a base at
+    the stem top goes down the stem to the insertion (:func:`extend_down_stem`, length only)."""
     if len(points) < params.min_points:
         msg = f"leaf has {len(points)} points, fewer than {params.min_points}; it is too small to measure"
         raise TraitError(msg)
@@ -434,6 +464,9 @@ def leaf_traits(
     ext = 0.0
     if stem_radius_m is not None:
         mid, ext = extend_to_stem(mid, np.asarray(stem_xy, dtype=np.float64), stem_radius_m)
+        if sheath is not None and params.sheath_tolerance_m > 0:
+            # length only: a strip added for the area would take the blade's width at the stem top
+            mid, _ = extend_down_stem(mid, np.asarray(stem_xy, dtype=np.float64), stem_radius_m, *sheath, params.sheath_tolerance_m)
     blade_from = 0.0
     full_poly = mid.polyline
     full_edges = prof.edges  # the petiole too: it is part of the plant's silhouette and hull

@@ -200,7 +200,9 @@ def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str
         centre = seg.stem.centre_xy
         leaf_params = replace(params.leaf, petiole=params.species == "sugar_beet") if params.leaf.petiole != (params.species == "sugar_beet") else params.leaf
         for i in range(1, seg.leaf_count + 1):
-            lt = attempt(f"leaf {i}", lambda i=i: leaf_traits(pts[labels == leaf_label(i)], centre, leaf_params, _radius_at(seg, i)))
+            # maize: (insertion height, stem top) for leaf.extend_down_stem (the youngest leaf's sheath)
+            sheath = (seg.insertions_z[i - 1], seg.stem.top_z) if params.species == "maize" else None
+            lt = attempt(f"leaf {i}", lambda i=i, sh=sheath: leaf_traits(pts[labels == leaf_label(i)], centre, leaf_params, _radius_at(seg, i), sh))
             if lt is not None:
                 out.leaves.append(lt)
         if params.species == "maize":

@@ -41,9 +41,10 @@ so the spread of its points along the local normal is the fused depth noise; onl
 patches are used, since the stem wall is vertical and the ring of turntable views gives every
 vertical surface the same noise across it (a horizontal blade sees the depth noise
 foreshortened). Known limit: on a 4-leaf seedling the 3rd internode is still a
-young one, wrapped by the steep young blades over its whole length; where the segmentation
-labels those blade bases stem and places their nodes 10-20 mm high, no window is clean (the
-benchmark's 4-leaf plants read -10 to +16 % through the 640x480 stores).
+young one, wrapped by the steep young blades over its whole length, and no window is clean:
+the benchmark's 4-leaf plants read -10 to +16 % through the 640x480 stores while the youngest
+leaf's node sat 13-25 mm high (at the tracked stem top), and +2 to +25 % (clouds) once that node
+came down the leaf's sheath to within a few mm of the truth (leaf.extend_down_stem).
 
 The youngest internode (``apex_internode``): on a plant with no more leaves than ``internode``, the
 internode asked for has no node above it; it is the apex, wrapped over its whole length by the

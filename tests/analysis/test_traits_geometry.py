@@ -153,3 +153,30 @@ def test_lateral_noise_ratio_takes_anisotropic_noise_off_the_width() -> None:
     assert aniso.provenance["max_width_m"]["lateral_noise_ratio"] == pytest.approx(var_across / var_normal)
     with pytest.raises(ValueError, match="lateral_noise_ratio"):
         LeafParams(lateral_noise_ratio=-0.1)
+
+
+def test_extend_down_stem_takes_a_base_at_the_stem_top_down_its_sheath() -> None:
+    """A base at the tracked stem top (the youngest leaf) goes down the stem surface to the
+    insertion height; a base below the stem top (an older leaf, on its node) or already at its
+    insertion stays."""
+    from phenorig.analysis.traits.leaf import Midrib, extend_down_stem
+
+    poly = np.array([[0.004, 0.0, 0.090], [0.010, 0.0, 0.12], [0.03, 0.0, 0.16]])
+    mid = Midrib(poly, float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum()), "geodesic")
+    out, ext = extend_down_stem(mid, np.zeros(2), 0.003, insertion_z=0.067, stem_top_z=0.088, tolerance_m=0.005)
+    assert out.polyline[0] == pytest.approx([0.003, 0.0, 0.067])
+    assert ext == pytest.approx(np.hypot(0.023, 0.001)) and out.length_m == pytest.approx(mid.length_m + ext)
+    assert out.method == "geodesic+sheath"
+    for kw in ({"insertion_z": 0.067, "stem_top_z": 0.12}, {"insertion_z": 0.087, "stem_top_z": 0.088}):
+        same, e = extend_down_stem(mid, np.zeros(2), 0.003, tolerance_m=0.005, **kw)
+        assert e == 0.0 and same is mid
+    # through leaf_traits: the length grows by the sheath, the area does not
+    pts = strip(0.15, 0.02, 70.0, 0.0, 20_000, 0.0003)
+    plain = leaf_traits(pts, np.zeros(2), stem_radius_m=0.003)
+    z0 = float(plain.base[2])
+    down = leaf_traits(pts, np.zeros(2), stem_radius_m=0.003, sheath=(z0 - 0.02, z0))
+    assert down.length_m == pytest.approx(plain.length_m + 0.02, abs=0.003)
+    assert down.area_m2 == pytest.approx(plain.area_m2)
+    assert down.insertion_height_m == pytest.approx(z0 - 0.02)
+    off = leaf_traits(pts, np.zeros(2), LeafParams(sheath_tolerance_m=0.0), stem_radius_m=0.003, sheath=(z0 - 0.02, z0))
+    assert off.length_m == pytest.approx(plain.length_m)
