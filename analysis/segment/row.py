@@ -11,8 +11,9 @@ point goes to the plant it is connected to by the shortest path through the plan
 a leaf whose base the upper leaves hide — goes whole to the foot horizontally nearest its lowest
 end, where the leaf joins its stem (``detached="base"``; per point to the nearest foot, the old
 rule, cut such leaves where they reach past the midpoint between two plants: on seed 301's row
-4 of 10 plants lost or gained a leaf that way, the height of one read +60 %). Feet closer than half the row's nominal spacing (the median gap between the feet
-found on the ground) along the row are one plant, and a plant whose stem is not in view at all
+4 of 10 plants lost or gained a leaf that way, the height of one read +60 %). Feet closer than
+half the row's nominal spacing (the median gap between the feet found on the ground) along the
+row are one plant, and a plant whose stem is not in view at all
 gets a virtual foot where the regular spacing puts it (:func:`_feet`). When fewer feet than plants
 are still seen the density method is used instead.
 
@@ -203,7 +204,10 @@ def _column_seeds(v: np.ndarray, feet: list[np.ndarray], foot_xy: np.ndarray, pa
 
 
 def _detached_owner(v: np.ndarray, miss: np.ndarray, foot_xy: np.ndarray, params: RowParams) -> np.ndarray:
-    """Owners of the points connected to no foot (in ``miss`` order)."""
+    """Owners of the points connected to no foot (in ``miss`` order; module doc)."""
+    if params.detached not in ("base", "nearest"):
+        msg = f"unknown RowParams.detached {params.detached!r}; use 'base' or 'nearest'"
+        raise SegmentationError(msg)
     if params.detached == "nearest":
         return np.linalg.norm(v[miss, None, :2] - foot_xy[None], axis=2).argmin(axis=1)
     comp = radius_components(v, params.graph_radius_m, miss)

@@ -106,3 +106,9 @@ def test_row_plants_keep_their_detached_leaves() -> None:
     assert seg.leaf_count == lone.leaf_count + 1
     found = seg.labels[leaf[b]]
     assert np.mean(found == np.bincount(found).argmax()) > 0.95 and found.max() >= 2
+
+
+def test_unknown_detached_rule_is_named() -> None:
+    pts, _, _ = _row_with_a_hidden_leaf_base()
+    with pytest.raises(SegmentationError, match="RowParams.detached 'sideways'"):
+        split_row(pts, ["A", "B", "C"], RowParams(detached="sideways"))
