@@ -7,8 +7,10 @@ Two modes:
   analysed by ``phenorig.analysis.session.analyze_session`` (reconstruction + segmentation + traits)
   and compared with the ``truth.json`` written next to the store. Slow: ~2-3 min per session here.
 * ``--mode clouds``: re-measures the fused clouds (``organs.ply``) that an earlier ``--mode stores``
-  run left in ``--work``, against the same truth (rows are split into plants again first):
-  segmentation + traits only, for fast iteration on
+  run left in ``--work``, against the same truth (rows are split into plants again first, and
+  each row plant gets ``segment.row.row_plant_params`` from the views the stores run recorded in
+  ``traits.provenance.json``, as ``phenorig analyze`` does): segmentation + traits only, for fast
+  iteration on
   the trait estimators (``--leaf-area strip|poisson|mls`` picks the leaf area method).
 * ``--mode mesh``: the same plants, but the cloud is sampled directly from the plant mesh with
   Gaussian noise of the fused cloud's size (``--noise-mm``); isolates segmentation + traits from
