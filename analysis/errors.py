@@ -40,9 +40,10 @@ class TraitError(AnalysisError):
 
 
 class NotObservableError(TraitError):
-    """The plant has the trait but the cloud cannot show it (an internode inside a leaf sheath); the
-    value is NaN, the reason goes into the status and the provenance, as for the traits a row's
-    top-down view cannot see (segment/row.py ``apply_unobservable``)."""
+    """The plant has the trait but the cloud cannot show it (an internode inside a leaf sheath, a stem
+    cross-section within its own noise: traits/stem.py); the value is NaN, the reason goes into the
+    status and the provenance, as for the traits a row's top-down view cannot see (segment/row.py
+    ``apply_unobservable``)."""
 
 
 class CampaignError(AnalysisError):

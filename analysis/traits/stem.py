@@ -404,6 +404,15 @@ def stem_diameter(
             if len(sub) > params.max_circle_points:  # four parameters: a few hundred points determine them
                 sub = sub[np.random.default_rng(0).choice(len(sub), params.max_circle_points, replace=False)]
             _, r_ml, sigma, eps = noisy_circle(sub, np.zeros(2), cyl.radius_m, r_max=cyl.radius_m + params.clutter_margin_m)
+            if np.isfinite(r_ml) and np.isfinite(sigma) and r_ml < sigma:
+                # a ring narrower than its own noise is no ring: the likelihood cannot tell its radius
+                # from 0 (a stem on the overlapping benchmark row, seen from above: radius 2e-8 m at
+                # 3.3 mm of noise, reported as a 0 mm stem); the turntable benchmark's stems all read
+                # r >= 1.9 sigma. A one-sided arc under such noise still fits a (too wide) ring
+                msg = (f"not observable: the stem's cross-section is not resolved (fitted radius {r_ml * 1000:.2f} mm "
+                       f"within the points' noise of {sigma * 1000:.2f} mm, {len(sub)} points in the window); "
+                       "the stem is seen too noisily or from too few sides")
+                raise NotObservableError(msg)
             if np.isfinite(r_ml) and 0 < r_ml < 0.05:
                 diameter = 2.0 * r_ml
                 extra = {"window": window or "whole internode", "radius": "noisy_circle_ml", "noise_sigma_m": round(sigma, 6), "clutter_fraction": round(eps, 4),

@@ -180,3 +180,21 @@ def test_extend_down_stem_takes_a_base_at_the_stem_top_down_its_sheath() -> None
     assert down.insertion_height_m == pytest.approx(z0 - 0.02)
     off = leaf_traits(pts, np.zeros(2), LeafParams(sheath_tolerance_m=0.0), stem_radius_m=0.003, sheath=(z0 - 0.02, z0))
     assert off.length_m == pytest.approx(plain.length_m)
+
+
+def test_a_stem_within_its_own_noise_is_not_observable() -> None:
+    """A 2 mm stem under 3.5 mm of noise is a blob, no ring: the fitted radius comes out inside the
+    noise and is not reported (a top-down row view gave a "0 mm" stem so); the same stem under
+    0.3 mm of noise is measured."""
+    from phenorig.analysis.errors import NotObservableError
+
+    nodes = [0.0, 0.02, 0.04, 0.08, 0.10]
+    rng = np.random.default_rng(11)
+    n = 400
+    a, z = rng.uniform(-np.pi, np.pi, n), rng.uniform(0.0, 0.10, n)
+    ring = np.c_[0.002 * np.cos(a), 0.002 * np.sin(a), z]
+    with pytest.raises(NotObservableError, match="cross-section is not resolved"):
+        stem_diameter(ring + rng.normal(0, 0.0035, (n, 3)), nodes)
+    full = cylinder(0.002, 0.0, 0.10, 3000, 0.0003)
+    d, _ = stem_diameter(full, nodes)
+    assert d == pytest.approx(0.004, rel=0.1)
