@@ -362,20 +362,25 @@ def nadir_noise_ratio(view_poses: list[np.ndarray] | np.ndarray, point: np.ndarr
     return float(0.5 * (D[0, 0] + D[1, 1]) / max(D[2, 2], 1e-12))
 
 
-def row_plant_params(params: Any, points: np.ndarray, view_poses: list[np.ndarray] | np.ndarray | None) -> Any:
+def row_plant_params(params: Any, points: np.ndarray, view_poses: list[np.ndarray] | np.ndarray | None,
+                     foot_xy: np.ndarray | None = None) -> Any:
     """A row plant's ``PlantParams`` (phenorig.analysis.traits.plant) from the session's: its organ
     segmentation keeps the leaves that do not reach the stem (``OrganParams.detached_leaves``: the
     split gave them to it), and under top-down cameras (``view_poses``, :func:`top_down_view`) its
     widths take the across-blade noise of the views' rays (:func:`nadir_noise_ratio`) and its
     projected area is seed 003's grid occupancy of the points (``CanopyParams.projected``: the
     vertical depth noise leaves the silhouette alone; on the seedling row the leaf outlines read
-    20.1 % MAPE, bias -12.5 %, the grid 12.8 %)."""
+    20.1 % MAPE, bias -12.5 %, the grid 12.8 %); ``foot_xy``, the stem foot the split found
+    (method ``stem_geodesic``), becomes the canopy model's point on the ground
+    (``PlantParams.foot_xy``: the lowest stem is hidden under the leaves)."""
     from dataclasses import replace
 
     out = replace(params, organs=replace(params.organs, detached_leaves=True))
     if view_poses is not None and len(view_poses) and top_down_view(view_poses):
         ratio = nadir_noise_ratio(view_poses, np.median(np.asarray(points, dtype=np.float64).reshape(-1, 3), axis=0))
         out = replace(out, leaf=replace(out.leaf, lateral_noise_ratio=ratio), canopy=replace(out.canopy, projected="grid"))
+        if foot_xy is not None:
+            out = replace(out, foot_xy=(float(foot_xy[0]), float(foot_xy[1])))
     return out
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -101,8 +102,6 @@ def test_nadir_noise_ratio_follows_the_ray_geometry():
 def test_row_plants_under_a_top_down_camera_take_the_grid_projected_area():
     """``row_plant_params`` under nadir views picks seed 003's grid occupancy for the projected area;
     measure_plant then reports that value and its provenance; an unknown choice is an error."""
-    from dataclasses import replace
-
     from test_segment_organs import plant, sample
 
     from phenorig.analysis.traits.canopy import CanopyParams
@@ -119,3 +118,27 @@ def test_row_plants_under_a_top_down_camera_take_the_grid_projected_area():
     assert grid.projected_area_m2 == pytest.approx(outl.provenance["projected_area_m2"]["alternatives"]["grid_occupancy_1mm"]["value"])
     with pytest.raises(ValueError, match="outlines, grid"):
         CanopyParams(projected="hull")
+
+
+def test_the_stem_foot_stands_the_row_plants_hull_on_the_ground():
+    """A seedling whose lowest 6 cm the top-down camera does not see: given the foot the row split
+    found, the canopy model takes it as its point on the ground and the hull comes closer to the
+    whole plant's; without a top-down view the foot is not used."""
+    from test_segment_organs import plant, sample
+
+    from phenorig.analysis.traits.plant import measure_plant
+    from phenorig.sim.truth import compute_truth
+
+    model = plant("maize", 4, 3)
+    pts, _ = sample(model, 30_000, 0.001, 3)
+    seen = pts[pts[:, 2] > 0.06]
+    track = [_looking_at(np.array([x, 0.0, 1.1]), np.array([x, 0.0, 0.0])) for x in np.arange(-0.85, 0.851, 0.05)]
+    foot = np.zeros(2)
+    params = row_plant_params(PlantParams(), seen, track, foot)
+    assert params.foot_xy == (0.0, 0.0)
+    assert row_plant_params(PlantParams(), seen, None, foot).foot_xy is None
+    truth = compute_truth(model)["convex_hull_volume_m3"]
+    with_foot = measure_plant(seen, params)
+    without = measure_plant(seen, replace(params, foot_xy=None))
+    assert abs(with_foot.convex_hull_volume_m3 - truth) < abs(without.convex_hull_volume_m3 - truth)
+    assert with_foot.provenance["convex_hull_volume_m3"]["points"] == "leaf outlines + stem + stem foot"
