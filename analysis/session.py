@@ -151,7 +151,7 @@ def analyze_session(store_path: str | Path, out_dir: str | Path, params: Analyze
         for i, rp in enumerate(split.plants):
             spacing = _local_spacing(positions, i)
             pp = replace(params.plant, species=species.get(rp.plant_id, species["*"]), ground_area_m2=spacing * params.inter_row_m)
-            pp = row_plant_params(pp, points[rp.mask], rec.view_poses, rp.foot_xy if split.method == "stem_geodesic" else None)
+            pp = row_plant_params(pp, points[rp.mask], rec.view_poses, rp.stem_foot_xy)
             pt = measure_plant(points[rp.mask], pp, plant_id=rp.plant_id, session_id=res.session_id)
             if nadir:
                 apply_unobservable(pt, nadir_unobservable(points[rp.mask], rp.foot_xy))

@@ -201,12 +201,10 @@ def _row_from_cloud(case: dict[str, Any], ply: Path, sim_dir: Path, params: Any)
     prov = ply.parent / "traits.provenance.json"
     poses = json.loads(prov.read_text()).get("reconstruction", {}).get("view_poses_cam2plant") if prov.exists() else None
     out = []
-    split = split_row(pts, ids)
-    for rp in split.plants:
+    for rp in split_row(pts, ids).plants:
         tf = sim_dir / rp.plant_id / "truth.json"
         truth = json.loads(tf.read_text()) if tf.exists() else None
-        foot = rp.foot_xy if split.method == "stem_geodesic" else None
-        p = measure_plant(pts[rp.mask], row_plant_params(params, pts[rp.mask], poses, foot), plant_id=rp.plant_id)
+        p = measure_plant(pts[rp.mask], row_plant_params(params, pts[rp.mask], poses, rp.stem_foot_xy), plant_id=rp.plant_id)
         # the benchmark's row camera looks straight down (seed 003 §2.1): stem traits it cannot see
         # are reported as not observable, not scored
         apply_unobservable(p, nadir_unobservable(pts[rp.mask], rp.foot_xy))

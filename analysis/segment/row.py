@@ -41,7 +41,7 @@ Plants are numbered along the row direction and take their ids from the session 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -80,6 +80,12 @@ class RowPlant:
     position_m: float  # along-row coordinate of the stem foot (or cluster centre)
     foot_xy: np.ndarray
     mask: np.ndarray  # (N,) bool over the input points
+    stem_foot: bool = True  # foot_xy is a stem foot (stem_geodesic), not a cluster's centre (density_bbox)
+
+    @property
+    def stem_foot_xy(self) -> np.ndarray | None:
+        """The stem foot on the ground, or None when the split found none (``row_plant_params``)."""
+        return self.foot_xy if self.stem_foot else None
 
 
 @dataclass(frozen=True)
@@ -299,7 +305,7 @@ def split_row(points: np.ndarray, plant_ids: list[str] | None = None, params: Ro
     plants = []
     for i, (pos, foot, c) in enumerate(groups):
         pid = plant_ids[i] if plant_ids and i < len(plant_ids) else f"plant_{i + 1:02d}"
-        plants.append(RowPlant(pid, i, pos, foot, full == c))
+        plants.append(RowPlant(pid, i, pos, foot, full == c, stem_foot=method == "stem_geodesic"))
     return RowSplit(plants, direction, method, problems)
 
 
@@ -371,10 +377,8 @@ def row_plant_params(params: Any, points: np.ndarray, view_poses: list[np.ndarra
     projected area is seed 003's grid occupancy of the points (``CanopyParams.projected``: the
     vertical depth noise leaves the silhouette alone; on the seedling row the leaf outlines read
     20.1 % MAPE, bias -12.5 %, the grid 12.8 %); ``foot_xy``, the stem foot the split found
-    (method ``stem_geodesic``), becomes the canopy model's point on the ground
+    (``RowPlant.stem_foot_xy``), becomes the canopy model's point on the ground
     (``PlantParams.foot_xy``: the lowest stem is hidden under the leaves)."""
-    from dataclasses import replace
-
     out = replace(params, organs=replace(params.organs, detached_leaves=True))
     if view_poses is not None and len(view_poses) and top_down_view(view_poses):
         ratio = nadir_noise_ratio(view_poses, np.median(np.asarray(points, dtype=np.float64).reshape(-1, 3), axis=0))

@@ -463,10 +463,11 @@ def leaf_traits(
     width = _smooth_max(chords, params.width_window)
     ext = 0.0
     if stem_radius_m is not None:
-        mid, ext = extend_to_stem(mid, np.asarray(stem_xy, dtype=np.float64), stem_radius_m)
+        sxy = np.asarray(stem_xy, dtype=np.float64)
+        mid, ext = extend_to_stem(mid, sxy, stem_radius_m)
         if sheath is not None and params.sheath_tolerance_m > 0:
             # length only: a strip added for the area would take the blade's width at the stem top
-            mid, _ = extend_down_stem(mid, np.asarray(stem_xy, dtype=np.float64), stem_radius_m, *sheath, params.sheath_tolerance_m)
+            mid, _ = extend_down_stem(mid, sxy, stem_radius_m, *sheath, params.sheath_tolerance_m)
     blade_from = 0.0
     full_poly = mid.polyline
     full_edges = prof.edges  # the petiole too: it is part of the plant's silhouette and hull

@@ -36,6 +36,7 @@ def test_row_split_by_stem_feet_with_ids_in_metadata_order() -> None:
         assert abs(p.position_m - x) < 0.01
         lab = owner[p.mask]
         assert np.mean(lab == p.index) > 0.85
+        assert p.stem_foot_xy is p.foot_xy
     assert split.direction_xy[0] > 0.99
 
 
@@ -46,6 +47,7 @@ def test_density_bbox_method_on_separated_plants() -> None:
     assert [p.plant_id for p in split.plants] == ["plant_01", "plant_02", "plant_03"]
     for p in split.plants:
         assert np.mean(owner[p.mask] == p.index) > 0.95
+        assert p.stem_foot_xy is None  # a cluster's centre, no stem foot to stand the hull on
 
 
 def test_count_mismatch_is_reported_not_fatal() -> None:
