@@ -627,6 +627,10 @@ class Session:
         tt = self.rig.turntable
         rotating = tt is not None and tt.state in (OK, DEGRADED) and plan.speed_deg_s != 0
         cams = {n: self.rig.readers[n] for n in self._cam_sinks}
+        # every replay this session records (its sink set a consumer), usable or not: a short one
+        # can reach its end (FINISHED) before this line, and leaving it out would make the session
+        # wait for it forever
+        replays = [r for r in self.rig.streams.values() if r.recording and r.consumer is not None]
         for r in self.rig.streams.values():  # replays held while idle start now (consumers are set)
             r._wake.set()
         if not rotating:
@@ -644,9 +648,7 @@ class Session:
                     if cam.recording and cam.restart_recording():
                         rec.event("recording_start", f"{name}: recording played from its first frame with the turntable at speed", device=name)
                 self._stream_cameras(cams)
-        recordings = [r for r in cams.values() if r.recording] or [
-            r for r in self._usable(self.rig.streams).values() if r.recording and r.consumer is not None
-        ]
+        recordings = [r for r in cams.values() if r.recording] or replays
         period = 1.0 / plan.turntable_poll_hz
         first_cam = next(iter(self._cam_sinks.values()), None)
         t0 = time.monotonic()
