@@ -130,6 +130,7 @@ class OrganParams:
     neck_bin_m: float = 0.005  # ... profile bins along the geodesic distance from the crown zone
     petiole_tube_m: float = 0.006  # ... the older leaf's petiole continues within this of the neck's line
     neck_min_aspect: float = 0.33  # ... and the part split off is broad, a blade (width / length at least this), not a petiole's base
+    split_blade_contact: float = 0.5  # sugar beet: a leaf off the petiole ring touching another along this share of its length is that leaf's other half (_join_split_blades); 0: off
     stub_max_aspect: float = 0.2  # sugar beet: a "leaf" thinner than this (width / length) is a petiole piece cut off its blade (_join_petiole_stubs); 0: off
     insertion_band_m: float = 0.002  # maize: a leaf's insertion is its lowest voxel this close to the stem zone edge
     region_growing: RegionGrowingParams = field(default_factory=RegionGrowingParams)
@@ -431,9 +432,12 @@ def _labels_stem_cylinder(v: np.ndarray, above: np.ndarray, stem: Stem, params: 
                 next_label += 1
     for label, parent in young:
         # the neck split cut off the part of a young leaf that lay along an older petiole while the
-        # rest of it came out as a leaf of its own: the piece touches that leaf and joins it
+        # rest of it came out as a leaf of its own: the piece touches that leaf and joins it. The
+        # rest of a young blade lies beside the piece, within its reach from the axis; an older
+        # leaf whose petiole passes under the young blade starts beyond it (B203: leaf 12 touched
+        # leaf 2 only at leaf 2's inner end, 7.8 vs 6.8 cm from the axis) and keeps its own label
         other = _touching_label(v, lab, label, exclude=(parent,), radius=params.cluster_radius_m, min_contacts=params.min_attachment_points)
-        if other is not None:
+        if other is not None and np.quantile(dist[lab == other], 0.05) < dist[lab == label].max():
             lab[lab == label] = other
     if params.detached_leaves:
         for idx in detached:
@@ -451,6 +455,8 @@ def _labels_stem_cylinder(v: np.ndarray, above: np.ndarray, stem: Stem, params: 
                 next_label += 1
     if params.species == "sugar_beet" and params.stub_max_aspect > 0:
         _join_petiole_stubs(v, lab, dist, params)
+    if params.species == "sugar_beet" and params.split_blade_contact > 0:
+        _join_split_blades(v, lab, dist, params)
     # seed 002 recovery: fragments touching a leaf join it; the others are stem when on the stem, else noise
     if small:
         cand = np.concatenate(small)
@@ -640,6 +646,42 @@ def _join_petiole_stubs(v: np.ndarray, lab: np.ndarray, dist: np.ndarray, params
         d, j = cKDTree(v[others]).query(end, distance_upper_bound=params.detached_join_m)
         if np.isfinite(d):
             lab[mine] = lab[others[j]]
+
+
+def _extent(p: np.ndarray) -> float:
+    """5-95 % range of a point set along its main direction."""
+    if len(p) < 3:
+        return 0.0
+    y = p - p.mean(axis=0)
+    axis = np.linalg.svd(y[:: max(1, len(y) // 5000)], full_matrices=False)[2][0]
+    return float(np.subtract(*np.quantile(y @ axis, [0.95, 0.05])))
+
+
+def _join_split_blades(v: np.ndarray, lab: np.ndarray, dist: np.ndarray, params: OrganParams) -> None:
+    """Sugar beet: a blade whose cloud parts along its midrib crease (Kinect B203: a 12 cm gap of
+    mixed returns down the fold) comes out as two leaves, one with the petiole and one half-blade
+    that reaches nowhere near the crown. The half-blade lies beside the other half along most of
+    its length; a blade on an unresolved petiole (``detached_join_m``) or a young leaf resting on an
+    older one touches its neighbour over a petiole's width or two (1.6-2.2 cm on the benchmark).
+    A leaf with no point inside the petiole ring whose contact with another leaf runs along at
+    least ``split_blade_contact`` of its own length joins that leaf."""
+    radius = 2.0 * params.cluster_radius_m
+    ring_out = params.crown_clear_m + params.petiole_ring_m
+    for label in [k for k in np.unique(lab) if k >= 2]:
+        mine = np.flatnonzero(lab == label)
+        if not len(mine) or float(dist[mine].min()) <= ring_out:
+            continue
+        others = np.flatnonzero((lab >= 2) & (lab != label))
+        if not len(others):
+            return
+        d, j = cKDTree(v[others]).query(v[mine], distance_upper_bound=radius)
+        hit = np.isfinite(d)
+        if not hit.any():
+            continue
+        partner = int(np.bincount(lab[others[j[hit]]]).argmax())
+        contact = mine[hit][lab[others[j[hit]]] == partner]
+        if _extent(v[contact]) >= params.split_blade_contact * _extent(v[mine]):
+            lab[mine] = partner
 
 
 def _touching_label(v: np.ndarray, lab: np.ndarray, label: int, exclude: tuple[int, ...], radius: float, min_contacts: int) -> int | None:

@@ -121,6 +121,32 @@ def test_sugar_beet_young_leaf_on_an_older_petiole_is_split_off(seed: int) -> No
     assert len(set(owners)) == 10 and min(owners) >= 2
 
 
+def test_sugar_beet_blade_parted_along_its_midrib_stays_one_leaf() -> None:
+    # a 5 mm strip beside leaf 3's midrib is missing over the outer half of the leaf (mixed returns
+    # down a crease, Kinect B203): the half-blade beyond it is connected to nothing, lies beside
+    # the other half over its whole length and has no point in the petiole ring
+    from phenorig.analysis.traits.leaf import develop
+
+    model = plant("sugar_beet", 6, 1)
+    pts, truth = sample(model, 80_000, 0.001, 1)
+    mid = model.leaves[3].midrib
+    m = np.flatnonzero(truth == 5)
+    s, off, seg = develop(pts[m], mid)
+    lat = np.cross([0.0, 0.0, 1.0], mid[seg + 1] - mid[seg])
+    side = (off * lat).sum(axis=1) / np.linalg.norm(lat, axis=1)
+    outer = s > 0.45 * np.linalg.norm(np.diff(mid, axis=0), axis=1).sum()
+    keep = np.ones(len(pts), bool)
+    keep[m[outer & (side > -0.001) & (side < 0.004)]] = False
+    half = np.zeros(len(pts), bool)
+    half[m[outer & (side >= 0.004)]] = True
+    seg_on = segment_organs(pts[keep], OrganParams(species="sugar_beet"))
+    seg_off = segment_organs(pts[keep], OrganParams(species="sugar_beet", split_blade_contact=0.0))
+    assert seg_off.leaf_count == 7  # the half-blade as a leaf of its own
+    assert seg_on.leaf_count == 6
+    owner = np.bincount(seg_on.labels[((truth == 5) & ~half)[keep]]).argmax()
+    assert np.mean(seg_on.labels[half[keep]] == owner) > 0.95
+
+
 @pytest.mark.parametrize("leaf", [0, 1, 2])
 def test_sugar_beet_petiole_stub_joins_its_blade(leaf: int) -> None:
     # the blade's first 1.5 cm is missing (the depth edge erosion took it): the petiole comes out
