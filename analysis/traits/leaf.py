@@ -63,6 +63,7 @@ class LeafParams:
     inclination_fraction: float = 0.25  # inclination of the midrib chord from base to this fraction of its length
     petiole: bool = False  # sugar beet: measure the blade only (seed 002 §2.2.4 "leaf blade without petiole")
     petiole_factor: float = 1.8  # the blade starts where the width exceeds this x the petiole's width
+    max_petiole_m: float = 0.025  # a leaf start wider than this is a blade (a sugar beet petiole is ~1 cm)
     # a round blade's width changes within 35 mm: its running median is shorter (D435i stores, sugar
     # beet: max width MAPE 5.8 % with 7 slices, 3.1 % with 5; maize straps keep 7: 4.9 % vs 5.8 %)
     petiole_width_window: int = 5
@@ -319,22 +320,27 @@ def _spread_width(x: np.ndarray, noise_var: float, estimator: str) -> float:
     return float(np.sqrt(max(12.0 * (m2 - noise_var), 0.0)))
 
 
-def blade_start(chords: np.ndarray, factor: float) -> int:
-    """Index of the first slice of the blade: the petiole is the narrow start of the leaf (its width the
-    median over the first fifth of the slices); the blade begins where the width first exceeds
-    ``factor`` x that and a quarter of the leaf's largest width, for two slices in a row."""
+def blade_start(chords: np.ndarray, factor: float, max_petiole_m: float = float("inf")) -> int:
+    """Index of the first slice of the blade.
+
+    The petiole is the narrow start of the leaf (its width the median over the first fifth of the
+    slices). The blade begins after the last slice, before the widest one, that is no wider than
+    ``factor`` x that and a quarter of the leaf's largest width: a bump where another petiole
+    crosses close to the crown does not start the blade (beet B201: 2 cm in instead of 11 cm).
+    A start already wider than ``max_petiole_m`` is no petiole: the segment begins at the blade
+    (its petiole went to a neighbouring leaf, beet B204), which starts at slice 0."""
     n = len(chords)
     if n < 6:
         return 0
     head = chords[: max(n // 5, 2)]
     head = head[head > 0]
     pw = float(np.median(head)) if len(head) else 0.0
+    if pw > max_petiole_m:
+        return 0
     thr = max(factor * pw, 0.25 * float(chords.max()))
-    above = chords > thr
-    for k in range(n - 1):
-        if above[k] and above[k + 1]:
-            return k
-    return 0
+    widest = int(np.argmax(_running_median(chords, 3)))
+    narrow = np.flatnonzero(chords[:widest] <= thr)
+    return int(narrow[-1]) + 1 if len(narrow) else 0
 
 
 def _smooth_max(w: np.ndarray, window: int = 3) -> float:
@@ -440,11 +446,12 @@ def leaf_traits(
     if len(points) < params.min_points:
         msg = f"leaf has {len(points)} points, fewer than {params.min_points}; it is too small to measure"
         raise TraitError(msg)
-    thin = voxel_down(points, params.voxel_m).points
-    if len(thin) < 8:
-        msg = f"leaf has only {len(thin)} cells of {params.voxel_m} m; it is too small to measure"
+    vox = voxel_down(points, params.voxel_m)
+    if len(vox.points) < 8:
+        msg = f"leaf has only {len(vox.points)} cells of {params.voxel_m} m; it is too small to measure"
         raise TraitError(msg)
-    thin = thin[_main_component(thin, params.k)]
+    main = _main_component(vox.points, params.k)
+    thin = vox.points[main]
     b = base_point(thin, np.asarray(stem_xy, dtype=np.float64))
     if params.midrib == "polynomial":
         mid = polynomial_midrib(thin, b, params)
@@ -453,9 +460,12 @@ def leaf_traits(
     else:
         msg = f"unknown midrib method {params.midrib!r}; use 'geodesic' or 'polynomial'"
         raise TraitError(msg)
-    prof_pts = points
-    if len(points) > params.max_profile_points:
-        prof_pts = points[np.random.default_rng(0).choice(len(points), params.max_profile_points, replace=False)]
+    # widths along the midrib from the points it runs through: a piece apart from the leaf's main
+    # component (another leaf's petiole the segmentation gave it, beet B204) projects onto the
+    # midrib from the side and widens the profile (the blade start went from 0 to 10 cm)
+    prof_pts = points[main[vox.inverse]]
+    if len(prof_pts) > params.max_profile_points:
+        prof_pts = prof_pts[np.random.default_rng(0).choice(len(prof_pts), params.max_profile_points, replace=False)]
     prof = width_profile(prof_pts, mid, params)
     if params.margin_offset_m > 0:
         prof = _inset_margins(prof, params.margin_offset_m)
@@ -472,7 +482,7 @@ def leaf_traits(
     full_poly = mid.polyline
     full_edges = prof.edges  # the petiole too: it is part of the plant's silhouette and hull
     if params.petiole:
-        j = blade_start(chords, params.petiole_factor)
+        j = blade_start(chords, params.petiole_factor, params.max_petiole_m)
         blade_from = float(centres[j] - 0.5 * (centres[1] - centres[0] if len(centres) > 1 else params.slice_m))
         keep = np.arange(len(centres)) >= j
         centres, widths, chords, tilts = centres[keep], widths[keep], chords[keep], tilts[keep]

@@ -8,7 +8,7 @@ import pytest
 from phenorig.analysis.errors import TraitError
 from phenorig.analysis.traits.canopy import canopy_breadth, convex_hull_volume, max_canopy_area, projected_area, smooth_outline
 from phenorig.analysis.traits.height import HeightParams, height_soil_plane, height_sphere, height_zrange, plant_height
-from phenorig.analysis.traits.leaf import LeafParams, leaf_traits
+from phenorig.analysis.traits.leaf import LeafParams, blade_start, leaf_traits
 from phenorig.analysis.traits.stem import fit_cylinder, stem_diameter, stem_height
 
 RNG = np.random.default_rng(0)
@@ -198,3 +198,27 @@ def test_a_stem_within_its_own_noise_is_not_observable() -> None:
     full = cylinder(0.002, 0.0, 0.10, 3000, 0.0003)
     d, _ = stem_diameter(full, nodes)
     assert d == pytest.approx(0.004, rel=0.1)
+
+
+def test_blade_start_ignores_a_crossing_bump_and_a_missing_petiole() -> None:
+    """Beet chord profiles of the benchmark (mm, 5 mm slices): a 9 mm petiole with another petiole
+    crossing it near the crown (D435i B201) starts its blade after the petiole, not at the bump;
+    a leaf whose petiole went to a neighbour (D435i B204) is blade from its first slice."""
+    crossing = np.array([7, 7, 14, 23, 20, 8, 7, 9, 9, 9, 9, 10, 9, 9, 10, 6, 9, 9, 5, 8, 8, 9, 21, 35, 43, 51, 53, 56, 58, 58, 60, 55, 52, 46, 40, 35, 29, 22, 16, 9]) / 1000
+    assert blade_start(crossing, 1.8, 0.025) == 22
+    no_petiole = np.array([43, 52, 40, 34, 53, 73, 83, 70, 49, 76, 80, 69, 61, 79, 92, 65, 78, 89, 90, 88, 89, 80, 60, 67, 49, 54, 45, 39, 32, 24, 18, 10, 4]) / 1000
+    assert blade_start(no_petiole, 1.8, 0.025) == 0
+    assert blade_start(no_petiole, 1.8) > 10  # without the petiole width bound: 8.6 cm of blade lost
+    plain = np.r_[np.full(10, 0.008), np.linspace(0.02, 0.06, 10), np.linspace(0.06, 0.01, 10)]
+    assert blade_start(plain, 1.8, 0.025) == 10
+
+
+def test_leaf_width_profile_ignores_a_piece_apart_from_the_leaf() -> None:
+    """A strip of another leaf's petiole the segmentation gave this leaf, 3 cm to its side and not
+    connected to it: the midrib never runs through it, and the widths along the midrib leave it out."""
+    pts = strip(0.20, 0.03, 20.0, 0.0, 30_000, 0.0005)
+    side = strip(0.08, 0.006, 20.0, 0.0, 1_500, 0.0005) + [0.02, 0.035, 0.0]
+    clean = leaf_traits(pts, np.zeros(2), LeafParams(petiole=False))
+    with_piece = leaf_traits(np.vstack([pts, side]), np.zeros(2), LeafParams(petiole=False))
+    assert with_piece.max_width_m == pytest.approx(clean.max_width_m, rel=0.02)
+    assert with_piece.length_m == pytest.approx(clean.length_m, rel=0.01)
