@@ -254,26 +254,32 @@ def _run_case_mesh(case: dict[str, Any], n_points: int, noise_mm: dict[str, floa
 
 
 def _match_leaves(found: list[Any], truth: list[dict[str, Any]], offset: np.ndarray | float = 0.0,
-                  invariant: bool = False) -> list[tuple[Any, dict[str, Any]]]:
-    """Pair found and true leaves by tip position (Hungarian on tip distances; 8 cm gate). ``offset``
-    is the plant frame's origin in the analysed cloud's frame (row position, stem axis). With
-    ``invariant`` (reconstructed clouds, whose frame is rotated about z against the plant frame) the
-    tips are compared by (distance from the stem axis, height, leaf length) only."""
+                  invariant: bool = False, gate_m: float = 0.08) -> list[tuple[Any, dict[str, Any]]]:
+    """Pair found and true leaves by tip position (Hungarian on tip distances; ``gate_m`` gate).
+    ``offset`` is the plant frame's origin in the analysed cloud's frame (row position, stem axis).
+    With ``invariant`` (reconstructed clouds, whose frame is rotated about z against the plant frame)
+    the found tips are first turned about the stem axis by the angle (2 deg steps) that pairs them
+    best, then compared in 3D: comparing only the rotation-invariant (radius, height, length) of
+    each tip paired leaves of a rosette that sit at the same radius and height on opposite sides
+    (D435i B204: found leaf 2 was left unmatched and two leaves paired with longer ones)."""
     if not found or not truth:
         return []
     off = np.array([offset, 0.0, 0.0]) if np.isscalar(offset) else np.asarray(offset, float)
-    if invariant:
-        def key(tip: np.ndarray, length: float) -> np.ndarray:
-            return np.array([np.hypot(tip[0], tip[1]), tip[2], length])
+    a = np.array([np.asarray(lt.tip) - off for lt in found])
+    b = np.array([np.asarray(t["tip_m"]) for t in truth])
 
-        a = np.array([key(np.asarray(lt.tip) - off, lt.length_m) for lt in found])
-        b = np.array([key(np.asarray(t["tip_m"]), t["length_m"]) for t in truth])
+    def assign(tips: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        cost = np.linalg.norm(tips[:, None] - b[None], axis=2)
+        r, c = linear_sum_assignment(np.minimum(cost, gate_m))
+        return float(np.minimum(cost[r, c], gate_m).sum()), r, c, cost
+
+    if invariant:
+        turns = np.radians(np.arange(0.0, 360.0, 2.0))
+        rot = [np.array([[np.cos(t), -np.sin(t), 0.0], [np.sin(t), np.cos(t), 0.0], [0.0, 0.0, 1.0]]) for t in turns]
+        _, r, c, cost = min((assign(a @ R.T) for R in rot), key=lambda x: x[0])
     else:
-        a = np.array([np.asarray(lt.tip) - off for lt in found])
-        b = np.array([np.asarray(t["tip_m"]) for t in truth])
-    cost = np.linalg.norm(a[:, None] - b[None], axis=2)
-    r, c = linear_sum_assignment(cost)
-    return [(found[i], truth[j]) for i, j in zip(r, c, strict=True) if cost[i, j] < 0.08]
+        _, r, c, cost = assign(a)
+    return [(found[i], truth[j]) for i, j in zip(r, c, strict=True) if cost[i, j] < gate_m]
 
 
 def _compare(case: dict[str, Any], p: Any, truth: dict[str, Any] | None, offset: np.ndarray | float = 0.0,

@@ -1,0 +1,44 @@
+"""The accuracy benchmark pairs found leaves with true ones the way a person comparing them would."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+_spec = importlib.util.spec_from_file_location("bench_accuracy", Path(__file__).resolve().parents[2] / "bench" / "accuracy.py")
+accuracy = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(accuracy)
+
+
+def _rosette(turn_deg: float) -> tuple[list[SimpleNamespace], list[dict]]:
+    """Six beet leaves 137.5 deg apart, tips 15 cm out at one height; the found cloud is turned
+    about z (its frame is the reconstruction's) and every length is measured 7 % long, enough for
+    a matcher that compares (radius, height, length) to pair found leaves with longer true ones."""
+    az = np.radians(np.arange(6) * 137.5)
+    lengths = np.array([0.150, 0.160, 0.170, 0.180, 0.190, 0.200])
+    truth = [{"leaf_index": i + 1, "tip_m": [0.15 * np.cos(a), 0.15 * np.sin(a), 0.10], "length_m": float(lengths[i])} for i, a in enumerate(az)]
+    t = np.radians(turn_deg)
+    found = [SimpleNamespace(tip=np.array([0.15 * np.cos(a + t), 0.15 * np.sin(a + t), 0.10]) + [0.5, 0.2, 0.0], length_m=float(1.07 * lengths[i]))
+             for i, a in enumerate(az)]
+    return found, truth
+
+
+def _index(found: list[SimpleNamespace], leaf: SimpleNamespace) -> int:
+    return next(k for k, f in enumerate(found) if f is leaf)
+
+
+def test_found_leaves_pair_with_their_own_true_leaf_in_a_turned_frame() -> None:
+    for turn in (0.0, 73.0, 211.0):
+        found, truth = _rosette(turn)
+        pairs = accuracy._match_leaves(found, truth, np.array([0.5, 0.2, 0.0]), invariant=True)
+        assert [(_index(found, f), t["leaf_index"]) for f, t in pairs] == [(i, i + 1) for i in range(6)]
+
+
+def test_a_leaf_too_far_from_every_true_tip_is_left_unmatched() -> None:
+    found, truth = _rosette(30.0)
+    pairs = accuracy._match_leaves(found, truth[:5], np.array([0.5, 0.2, 0.0]), invariant=True)
+    assert sorted(t["leaf_index"] for _, t in pairs) == [1, 2, 3, 4, 5]
+    assert 5 not in [_index(found, f) for f, _ in pairs]
