@@ -28,8 +28,9 @@ Turntable cameras are raised for plants taller than the default mount frames (``
 as an operator would; the analysis reports a cut-off plant as ``partial`` (reconstruct/framing.py).
 
 Per trait: n, R^2, RMSE, MAPE, our MAPE beside the best seed figure and the issue's goal; leaf
-count: exact-match rate. Leaves are matched to the truth leaves by tip position (Hungarian), so a
-missed or split leaf does not shift every other leaf. ``--json`` prints one JSON document instead.
+count: exact-match rate. Leaves are matched to the truth leaves by tip position (Hungarian, in 3D
+after turning a reconstructed cloud's tips about the stem axis by the best angle), so a missed or
+split leaf does not shift every other leaf, and a leaf's own measurement never decides its pair. ``--json`` prints one JSON document instead.
 
     .venv/bin/python bench/accuracy.py --mode mesh
     .venv/bin/python bench/accuracy.py --mode stores --work /tmp/phenorig-acc --jobs 2

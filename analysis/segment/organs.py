@@ -32,8 +32,9 @@ always) separate Euclidean clusters. So the default ``method="stem_cylinder"``:
    region growing on normals and curvature with Euclidean recovery) are kept for comparison; the
    margin's points go back to the leaves they touch;
    — sugar beet: a young leaf resting on the petiole of the leaf five older (2/5 phyllotaxis) is
-   split off at the neck of the pair's width profile (:func:`_split_neck`), and a tube-shaped
-   petiole stub cut off its blade joins that blade (:func:`_join_petiole_stubs`);
+   split off at the neck of the pair's width profile (:func:`_split_neck`), a tube-shaped
+   petiole stub cut off its blade joins that blade (:func:`_join_petiole_stubs`), and a half-blade
+   parted from its other half down the midrib joins it (:func:`_join_split_blades`);
 5. clusters too small to be a leaf (or, maize, reaching less than ``min_leaf_reach_m`` out beyond the
    stem zone: a leaf base cut off by a gap of a sparse ToF cloud, a piece of the whorl) go to the
    nearest leaf when touching one (seed 002 recovery); so do the pieces of the tip split that reach
@@ -366,7 +367,7 @@ def segment_organs(points: np.ndarray, params: OrganParams = OrganParams()) -> O
             "base_fraction": params.base_fraction,
             "min_leaf_reach_m": params.min_leaf_reach_m,
             **({"neck_ratio": params.neck_ratio, "neck_min_m": params.neck_min_m, "neck_min_aspect": params.neck_min_aspect,
-                "stub_max_aspect": params.stub_max_aspect} if params.species == "sugar_beet" else {}),
+                "stub_max_aspect": params.stub_max_aspect, "split_blade_contact": params.split_blade_contact} if params.species == "sugar_beet" else {}),
             "region_growing_angle_deg": params.region_growing.angle_deg,
             "region_growing_curvature": params.region_growing.curvature,
         },
@@ -621,12 +622,20 @@ def _split_persistence(v: np.ndarray, idx: np.ndarray, stem: Stem, params: Organ
     return parts
 
 
-def _aspect(p: np.ndarray) -> float:
-    """Spread across / along the main direction of a point set (5-95 % ranges): a tube several times
-    longer than thick is well below 0.2, a beet blade (ovate, width ~0.7 length) above 0.3."""
+def _spreads(p: np.ndarray) -> tuple[float, float]:
+    """5-95 % ranges of a point set along and across its main direction."""
+    if len(p) < 3:
+        return 0.0, 0.0
     y = p - p.mean(axis=0)
     axes = np.linalg.svd(y[:: max(1, len(y) // 5000)], full_matrices=False)[2]
     along, across = (float(np.subtract(*np.quantile(y @ axes[k], [0.95, 0.05]))) for k in (0, 1))
+    return along, across
+
+
+def _aspect(p: np.ndarray) -> float:
+    """Spread across / along the main direction of a point set (:func:`_spreads`): a tube several
+    times longer than thick is well below 0.2, a beet blade (ovate, width ~0.7 length) above 0.3."""
+    along, across = _spreads(p)
     return across / along if along > 0 else 1.0
 
 
@@ -648,23 +657,14 @@ def _join_petiole_stubs(v: np.ndarray, lab: np.ndarray, dist: np.ndarray, params
             lab[mine] = lab[others[j]]
 
 
-def _extent(p: np.ndarray) -> float:
-    """5-95 % range of a point set along its main direction."""
-    if len(p) < 3:
-        return 0.0
-    y = p - p.mean(axis=0)
-    axis = np.linalg.svd(y[:: max(1, len(y) // 5000)], full_matrices=False)[2][0]
-    return float(np.subtract(*np.quantile(y @ axis, [0.95, 0.05])))
-
-
 def _join_split_blades(v: np.ndarray, lab: np.ndarray, dist: np.ndarray, params: OrganParams) -> None:
-    """Sugar beet: a blade whose cloud parts along its midrib crease (Kinect B203: a 12 cm gap of
-    mixed returns down the fold) comes out as two leaves, one with the petiole and one half-blade
-    that reaches nowhere near the crown. The half-blade lies beside the other half along most of
-    its length; a blade on an unresolved petiole (``detached_join_m``) or a young leaf resting on an
-    older one touches its neighbour over a petiole's width or two (1.6-2.2 cm on the benchmark).
-    A leaf with no point inside the petiole ring whose contact with another leaf runs along at
-    least ``split_blade_contact`` of its own length joins that leaf."""
+    """Sugar beet: a blade whose cloud parts along its midrib (Kinect B203, over 12 cm) comes out
+    as two leaves, one with the petiole and one half-blade that reaches nowhere near the crown.
+    The half-blade lies beside the other half along most of its length; a blade on an unresolved
+    petiole (``detached_join_m``) or a young leaf resting on an older one touches its neighbour
+    over a petiole's width or two (1.6-2.2 cm on the benchmark). A leaf with no point inside the
+    petiole ring whose contact with another leaf runs along at least ``split_blade_contact`` of
+    its own length joins that leaf."""
     radius = 2.0 * params.cluster_radius_m
     ring_out = params.crown_clear_m + params.petiole_ring_m
     for label in [k for k in np.unique(lab) if k >= 2]:
@@ -680,7 +680,7 @@ def _join_split_blades(v: np.ndarray, lab: np.ndarray, dist: np.ndarray, params:
             continue
         partner = int(np.bincount(lab[others[j[hit]]]).argmax())
         contact = mine[hit][lab[others[j[hit]]] == partner]
-        if _extent(v[contact]) >= params.split_blade_contact * _extent(v[mine]):
+        if _spreads(v[contact])[0] >= params.split_blade_contact * _spreads(v[mine])[0]:
             lab[mine] = partner
 
 
