@@ -423,16 +423,32 @@ def extend_down_stem(mid: Midrib, stem_xy: np.ndarray, stem_radius_m: float, ins
     the smallest), while the segmentation's insertion height (where the blade first leaves the stem
     zone) lay within a few mm of the true node on 18 of 20 plants. Only a base within ``tolerance_m``
     of the stem top and more than that above the insertion is moved: the older leaves' bases lie on
-    their nodes already (prolonged to every leaf, the rule read their lengths up to +24 %)."""
+    their nodes already (prolonged to every leaf, the rule read their lengths up to +24 %).
+
+    A midrib that first runs down from the stem top (the geodesic path down the outside of the
+    sheath before it turns up the blade: 4.4 cm on D435i M115) starts at the bottom of that descent
+    instead; counting the descent and the prolongation both read M115's youngest leaf +35 %."""
     base = mid.polyline[0]
-    if base[2] < stem_top_z - tolerance_m or base[2] - insertion_z <= tolerance_m:
+    if base[2] < stem_top_z - tolerance_m:
         return mid, 0.0
+    z = mid.polyline[:, 2]
+    low = 0
+    for k in range(1, len(z)):
+        if z[k] > z[low] + tolerance_m:  # the blade turns up
+            break
+        if z[k] < z[low]:
+            low = k
+    poly = mid.polyline[low:]
+    cut = float(np.linalg.norm(np.diff(mid.polyline[: low + 1], axis=0), axis=1).sum())
+    base = poly[0]
+    if base[2] - insertion_z <= tolerance_m:  # on the node already (or the descent reached it)
+        return (mid, 0.0) if low == 0 else (Midrib(poly, mid.length_m - cut, mid.method), -cut)
     rel = base[:2] - np.asarray(stem_xy, dtype=np.float64)
     n = float(np.linalg.norm(rel))
     u = rel / n if n > 1e-9 else np.array([1.0, 0.0])
     foot = np.array([*(np.asarray(stem_xy, dtype=np.float64) + stem_radius_m * u), insertion_z])
     ext = float(np.linalg.norm(base - foot))
-    return Midrib(np.vstack([foot, mid.polyline]), mid.length_m + ext, mid.method + "+sheath"), ext
+    return Midrib(np.vstack([foot, poly]), mid.length_m - cut + ext, mid.method + "+sheath"), ext - cut
 
 
 def leaf_traits(

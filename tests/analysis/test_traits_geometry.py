@@ -170,6 +170,14 @@ def test_extend_down_stem_takes_a_base_at_the_stem_top_down_its_sheath() -> None
     for kw in ({"insertion_z": 0.067, "stem_top_z": 0.12}, {"insertion_z": 0.087, "stem_top_z": 0.088}):
         same, e = extend_down_stem(mid, np.zeros(2), 0.003, tolerance_m=0.005, **kw)
         assert e == 0.0 and same is mid
+    # a midrib that first runs 2 cm down the outside of the sheath starts at the bottom of that run
+    descent = np.vstack([[[0.004, 0.0, 0.090], [0.006, 0.0, 0.080], [0.007, 0.0, 0.070]], poly[1:]])
+    dmid = Midrib(descent, float(np.linalg.norm(np.diff(descent, axis=0), axis=1).sum()), "geodesic")
+    down2, ext2 = extend_down_stem(dmid, np.zeros(2), 0.003, insertion_z=0.060, stem_top_z=0.088, tolerance_m=0.005)
+    tail = float(np.linalg.norm(np.diff(descent[2:], axis=0), axis=1).sum())
+    assert down2.polyline[0] == pytest.approx([0.003, 0.0, 0.060])
+    assert down2.length_m == pytest.approx(tail + np.hypot(0.010, 0.004))
+    assert down2.length_m < dmid.length_m  # not the descent and the prolongation both
     # through leaf_traits: the length grows by the sheath, the area does not
     pts = strip(0.15, 0.02, 70.0, 0.0, 20_000, 0.0003)
     plain = leaf_traits(pts, np.zeros(2), stem_radius_m=0.003)
