@@ -325,8 +325,9 @@ def blade_start(chords: np.ndarray, factor: float, max_petiole_m: float = float(
 
     The petiole is the narrow start of the leaf (its width the median over the first fifth of the
     slices). The blade begins after the last slice, before the widest one, that is no wider than
-    ``factor`` x that and a quarter of the leaf's largest width: a bump where another petiole
-    crosses close to the crown does not start the blade (beet B201: 2 cm in instead of 11 cm).
+    ``factor`` x that and a quarter of the leaf's largest width, in a run of two or more (a lone
+    narrow slice is a hole in the blade): a bump where another petiole crosses close to the crown
+    does not start the blade (beet B201: 2 cm in instead of 11 cm).
     A start already wider than ``max_petiole_m`` is no petiole: the segment begins at the blade
     (its petiole went to a neighbouring leaf, beet B204), which starts at slice 0."""
     n = len(chords)
@@ -339,8 +340,11 @@ def blade_start(chords: np.ndarray, factor: float, max_petiole_m: float = float(
         return 0
     thr = max(factor * pw, 0.25 * float(chords.max()))
     widest = int(np.argmax(_running_median(chords, 3)))
-    narrow = np.flatnonzero(chords[:widest] <= thr)
-    return int(narrow[-1]) + 1 if len(narrow) else 0
+    narrow = np.r_[chords[:widest] <= thr, False]
+    # ends of runs of at least two narrow slices: a lone narrow slice is a hole in the blade
+    ends = np.flatnonzero(narrow[:-1] & ~narrow[1:])
+    ends = [e for e in ends if e >= 1 and narrow[e - 1]]
+    return int(ends[-1]) + 1 if ends else 0
 
 
 def _smooth_max(w: np.ndarray, window: int = 3) -> float:

@@ -219,6 +219,9 @@ def test_blade_start_ignores_a_crossing_bump_and_a_missing_petiole() -> None:
     assert blade_start(no_petiole, 1.8) > 10  # without the petiole width bound: 8.6 cm of blade lost
     plain = np.r_[np.full(10, 0.008), np.linspace(0.02, 0.06, 10), np.linspace(0.06, 0.01, 10)]
     assert blade_start(plain, 1.8, 0.025) == 10
+    holed = plain.copy()
+    holed[14] = 0.008  # one slice across a hole in the blade
+    assert blade_start(holed, 1.8, 0.025) == 10
 
 
 def test_leaf_width_profile_ignores_a_piece_apart_from_the_leaf() -> None:
