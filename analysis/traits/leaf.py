@@ -552,7 +552,8 @@ def leaf_traits(
         midrib=mid.polyline,
         outline=np.vstack([full_edges, np.repeat(tip[None, None, :], 2, axis=1)]),
         provenance={
-            "length_m": {"method": f"midrib_{mid.method}", "source": "seed 002 §2.2.4", "voxel_m": params.voxel_m, "k": params.k, "bin_m": params.bin_m},
+            "length_m": {"method": f"midrib_{mid.method}", "source": "seed 002 §2.2.4", "voxel_m": params.voxel_m, "k": params.k, "bin_m": params.bin_m,
+                         **({"blade_from_m": round(blade_from, 4), "petiole_factor": params.petiole_factor, "max_petiole_m": params.max_petiole_m} if params.petiole else {})},
             "max_width_m": {"method": "max_running_median_chord", "slice_m": params.slice_m, "width_estimator": params.width_estimator, "lateral_noise_ratio": params.lateral_noise_ratio, "window_slices": params.petiole_width_window if params.petiole else params.width_window, "margin_offset_m": params.margin_offset_m},
             "area_m2": _area_provenance(params, ext),
             "area_lxw_m2": {"method": "L_x_W", "source": "seed 001"},
