@@ -442,6 +442,8 @@ def extend_down_stem(mid: Midrib, stem_xy: np.ndarray, stem_radius_m: float, ins
             break
         if z[k] < z[low]:
             low = k
+    else:  # it never turns up: a blade drooping from the stem top, no descent to cut
+        low = 0
     poly = mid.polyline[low:]
     cut = float(np.linalg.norm(np.diff(mid.polyline[: low + 1], axis=0), axis=1).sum())
     base = poly[0]

@@ -178,6 +178,13 @@ def test_extend_down_stem_takes_a_base_at_the_stem_top_down_its_sheath() -> None
     assert down2.polyline[0] == pytest.approx([0.003, 0.0, 0.060])
     assert down2.length_m == pytest.approx(tail + np.hypot(0.010, 0.004))
     assert down2.length_m < dmid.length_m  # not the descent and the prolongation both
+    # a blade drooping from the stem top all the way (row seedlings) has no descent to cut
+    droop = np.array([[0.004, 0.0, 0.090], [0.02, 0.0, 0.085], [0.05, 0.0, 0.075], [0.08, 0.0, 0.060]])
+    dr = Midrib(droop, float(np.linalg.norm(np.diff(droop, axis=0), axis=1).sum()), "geodesic")
+    kept, _ = extend_down_stem(dr, np.zeros(2), 0.003, insertion_z=0.086, stem_top_z=0.088, tolerance_m=0.005)
+    assert kept is dr
+    longer, e3 = extend_down_stem(dr, np.zeros(2), 0.003, insertion_z=0.070, stem_top_z=0.088, tolerance_m=0.005)
+    assert len(longer.polyline) == 5 and longer.length_m == pytest.approx(dr.length_m + e3) and e3 > 0.019
     # through leaf_traits: the length grows by the sheath, the area does not
     pts = strip(0.15, 0.02, 70.0, 0.0, 20_000, 0.0003)
     plain = leaf_traits(pts, np.zeros(2), stem_radius_m=0.003)
