@@ -13,6 +13,7 @@ moving-platform (row) sessions are split into plants along the row
 from __future__ import annotations
 
 import time
+import traceback
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -108,6 +109,20 @@ def write_outputs(out_dir: Path, points: np.ndarray, plants: list[PlantTraits], 
     return files
 
 
+def _measure(points: np.ndarray, params: PlantParams, plant_id: str, session_id: str) -> PlantTraits:
+    """:func:`measure_plant`, with an unexpected error (a bug: bad input is reported in the status
+    by measure_plant itself) made this plant's failure, so the session's other plants are still
+    measured and written; the traceback goes into the plant's provenance for the bug report."""
+    try:
+        return measure_plant(points, params, plant_id=plant_id, session_id=session_id)
+    except Exception as e:  # noqa: BLE001 - one plant's bug must not lose a row's other plants
+        out = PlantTraits(plant_id=plant_id, session_id=session_id, n_points=len(points), labels=np.zeros(len(points), dtype=np.int64))
+        out.status = f"failed: internal error while measuring this plant ({type(e).__name__}: {e}); please report it with the store and traits.provenance.json"
+        out.problems.append(out.status)
+        out.provenance["error"] = {"type": type(e).__name__, "traceback": traceback.format_exc()}
+        return out
+
+
 def analyze_session(store_path: str | Path, out_dir: str | Path, params: AnalyzeParams = AnalyzeParams()) -> SessionResult:
     """Reconstruct, segment and measure one session store; write its files into ``out_dir`` (module doc)."""
     t0 = time.perf_counter()
@@ -152,7 +167,7 @@ def analyze_session(store_path: str | Path, out_dir: str | Path, params: Analyze
             spacing = _local_spacing(positions, i)
             pp = replace(params.plant, species=species.get(rp.plant_id, species["*"]), ground_area_m2=spacing * params.inter_row_m)
             pp = row_plant_params(pp, points[rp.mask], rec.view_poses, rp.stem_foot_xy)
-            pt = measure_plant(points[rp.mask], pp, plant_id=rp.plant_id, session_id=res.session_id)
+            pt = _measure(points[rp.mask], pp, rp.plant_id, res.session_id)
             if nadir:
                 apply_unobservable(pt, nadir_unobservable(points[rp.mask], rp.foot_xy))
             pt.position_m = rp.position_m
@@ -162,7 +177,7 @@ def analyze_session(store_path: str | Path, out_dir: str | Path, params: Analyze
     else:
         pid = str(metadata.get("plant_id", "")) or res.session_id[:8]
         pp = replace(params.plant, species=species.get(pid, species["*"]))
-        pt = measure_plant(points, pp, plant_id=pid, session_id=res.session_id)
+        pt = _measure(points, pp, pid, res.session_id)
         rec_problems = rec.report.get("problems", [])
         if rec_problems:  # e.g. the plant cut off by the image border (reconstruct/framing.py): its traits read low
             res.problems.extend(rec_problems)
