@@ -17,7 +17,7 @@ Camera poses are ``cam2<frame>`` 4x4 matrices of the *depth* camera (x right, y 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -116,11 +116,19 @@ class PlatformParams:
     lateral_m: float = 0.01  # steering deviation amplitude
     total_station_sigma_m: float = 0.002  # SPS930 sub-centimetre (seed 004 §2.1)
     total_station_hz: float = 20.0
+    turn_s: float = 4.0  # two passes: the spin turn at the row's end (yaw 0 -> 180 deg)
+    ramp_s: float = 1.0  # two passes: braking before and accelerating after the turn
 
 
 @dataclass(frozen=True)
 class RowPlan:
-    """A row pass: per camera frame the time and pose; the plants' placement; platform motion."""
+    """A row session: per camera frame the time and pose; the plants' placement; platform motion.
+
+    ``passes = 1``: the platform drives the row once along +x. ``passes = 2``: at the row's end it
+    brakes, spins on the spot (``PlatformParams.turn_s``, yaw 0 -> 180 deg) and drives back along
+    the row to where it started, so a camera mounted to one side of the platform sees the row from
+    its other side on the way back (seed 004 §2.2: scans from both sides of the row, merged in the
+    total station's frame)."""
 
     t_ns: np.ndarray
     cam2row: np.ndarray  # (n, 4, 4)
@@ -132,19 +140,64 @@ class RowPlan:
     speed_m_s: float
     t0_ns: int
     wobble_phase: tuple[float, float]
+    passes: int = 1
+
+    def _legs(self) -> tuple[float, float, float]:
+        """Two passes: (outbound leg at full speed (s), x where the platform spins, return leg at
+        full speed (s)). The platform drives out until its reference point is the camera's lead past
+        the row's end, so that after the spin the camera (the lead ahead of it, now towards -x) starts
+        the return over the row's end; it comes back until the camera is over x = 0 again."""
+        v, cf, r = self.speed_m_s, self.params.camera_forward_m, self.params.ramp_s
+        x_turn = self.length_m + cf
+        return (x_turn - v * r / 2 - self.x0_m) / v, x_turn, (x_turn - v * r / 2 - cf) / v
+
+    @property
+    def duration_s(self) -> float:
+        """Duration of the whole session (s): one pass, or both passes with the turn between."""
+        if self.passes == 1:
+            return self.length_m / self.speed_m_s
+        out, _, back = self._legs()
+        return out + 2 * self.params.ramp_s + self.params.turn_s + back
+
+    def _track(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per time (s from the start): reference point x along the row, base heading (rad) and the
+        along-row speed as a fraction of ``speed_m_s`` (0 while turning)."""
+        v, x0 = self.speed_m_s, self.x0_m
+        x, yaw, f = x0 + v * t, np.zeros_like(t), np.ones_like(t)
+        if self.passes == 1:
+            return x, yaw, f
+        r, turn = self.params.ramp_s, self.params.turn_s
+        t1, xf, _ = self._legs()
+        xe = xf - v * r / 2
+        tau = t - t1
+        m = (tau > 0) & (tau <= r)  # braking
+        x[m], f[m] = xe + v * (tau[m] - tau[m] ** 2 / (2 * r)), 1 - tau[m] / r
+        tau = t - t1 - r
+        m = (tau > 0) & (tau <= turn)  # spin on the spot
+        s = tau[m] / turn
+        x[m], f[m], yaw[m] = xf, 0.0, np.pi * (3 * s**2 - 2 * s**3)
+        tau = t - t1 - r - turn
+        m = (tau > 0) & (tau <= r)  # accelerating back
+        x[m], f[m], yaw[m] = xf - v * tau[m] ** 2 / (2 * r), tau[m] / r, np.pi
+        tau = t - t1 - 2 * r - turn
+        m = tau > 0  # the return pass
+        x[m], yaw[m] = xe - v * tau[m], np.pi
+        return x, yaw, f
 
     def platform2row(self, t_ns: np.ndarray) -> np.ndarray:
         """(n, 4, 4) platform poses at host times ``t_ns``."""
         p = self.params
         t = (np.asarray(t_ns) - self.t0_ns) / 1e9
-        x = self.x0_m + self.speed_m_s * t
+        x, base, f = self._track(np.atleast_1d(t).astype(np.float64))
         y = p.lateral_m * np.sin(2 * np.pi * 0.15 * t)
         w = 2 * np.pi * p.wobble_hz * t
         roll = np.radians(p.wobble_deg) * np.sin(w + self.wobble_phase[0])
         pitch = np.radians(p.wobble_deg) * 0.7 * np.sin(1.3 * w + self.wobble_phase[1])
         vy = p.lateral_m * 2 * np.pi * 0.15 * np.cos(2 * np.pi * 0.15 * t)
-        yaw = np.arctan2(vy, self.speed_m_s)  # the platform heads along its velocity
-        m = np.tile(np.eye(4), (len(t), 1, 1))
+        # the platform heads along its velocity: its sideways drift seen from its own heading, faded
+        # out while it stands and turns
+        yaw = base + np.arctan2(f * vy * np.cos(base), self.speed_m_s)
+        m = np.tile(np.eye(4), (len(x), 1, 1))
         m[:, :3, :3] = euler_zyx(yaw, pitch, roll)
         m[:, 0, 3], m[:, 1, 3], m[:, 2, 3] = x, y, 0.0
         return m
@@ -160,7 +213,8 @@ class RowPlan:
 
 def row_plan(rig: RigSpec, n_plants: int, rng: np.random.Generator, t0_ns: int = 1_000_000_000,
              params: PlatformParams = PlatformParams()) -> RowPlan:
-    """Plants every ``spacing_m`` along the row; the platform passes the whole row at ``speed_m_s``."""
+    """Plants every ``spacing_m`` along the row; the platform passes the whole row at ``speed_m_s``,
+    once or there and back (``rig.passes``, :class:`RowPlan`)."""
     first = 0.3
     length = first * 2 + rig.spacing_m * (n_plants - 1)
     plant2row = []
@@ -173,10 +227,8 @@ def row_plan(rig: RigSpec, n_plants: int, rng: np.random.Generator, t0_ns: int =
     cam_pos_row = np.array([params.camera_forward_m, rig.distance_m, rig.height_m])
     cam2platform = look_pose(cam_pos_row, -np.pi / 2, np.radians(rig.tilt_deg))
     x0 = -params.camera_forward_m  # the camera starts over x = 0
-    duration = length / rig.speed_m_s
-    n = int(np.floor(duration * rig.fps)) + 1
+    plan = RowPlan(np.empty(0, np.int64), np.empty((0, 4, 4)), plant2row, cam2platform, length, params, x0, rig.speed_m_s, t0_ns,
+                   (float(rng.uniform(0, 6.28)), float(rng.uniform(0, 6.28))), rig.passes)
+    n = int(np.floor(plan.duration_s * rig.fps)) + 1
     t = t0_ns + (np.arange(n) / rig.fps * 1e9).astype(np.int64)
-    plan = RowPlan(t, np.empty((0, 4, 4)), plant2row, cam2platform, length, params, x0, rig.speed_m_s, t0_ns,
-                   (float(rng.uniform(0, 6.28)), float(rng.uniform(0, 6.28))))
-    cam2row = plan.platform2row(t) @ cam2platform
-    return RowPlan(t, cam2row, plant2row, cam2platform, length, params, x0, rig.speed_m_s, t0_ns, plan.wobble_phase)
+    return replace(plan, t_ns=t, cam2row=plan.platform2row(t) @ cam2platform)

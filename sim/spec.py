@@ -33,7 +33,9 @@ class RigSpec:
 
     Turntable defaults: camera 0.8 m from the axis, 0.5 m above the soil, 25 deg down.
     Row defaults: camera 1.1 m above the ground looking straight down (seed 003 §2.1);
-    ``height_m = 0.94, tilt_deg = 45`` gives seed 004's oblique Kinect mount.
+    ``height_m = 0.94, tilt_deg = 45`` gives seed 004's oblique Kinect mount, and with
+    ``distance_m`` > 0 and ``passes = 2`` the platform drives the row there and back, the camera on
+    its side seeing the row from both sides (seed 004 §2.2).
     """
 
     kind: str = "turntable"
@@ -43,6 +45,7 @@ class RigSpec:
     height_m: float | None = None
     tilt_deg: float | None = None
     speed_m_s: float = 0.3
+    passes: int = 1  # row: 1 = one pass along +x; 2 = there and back, the camera seeing both sides
     noise_scale: float = 1.0
     seed: int = 7
     resolution: tuple[int, int] = (1280, 720)  # D435i depth and colour (width, height); Kinect is fixed
@@ -156,6 +159,8 @@ def _parse_rig(t: dict[str, Any]) -> RigSpec:
             kw[k] = _choice(v, k, ("jpeg", "lossless"), None)
         elif k in ("views", "fps"):
             kw[k] = _int(v, k, None, 1, 3600)
+        elif k == "passes":
+            kw[k] = _int(v, k, None, 1, 2)
         elif k == "seed":
             kw[k] = _int(v, k, None, 0, 2**63 - 1)
         elif k == "imu":
@@ -181,6 +186,9 @@ def _parse_rig(t: dict[str, Any]) -> RigSpec:
     rig = RigSpec(**kw).resolved()
     if rig.sensor == "kinect_v2" and "resolution" in t:
         msg = "resolution in [rig] applies to the d435i only; the Kinect v2 has fixed 512x424 depth and 1920x1080 colour"
+        raise SpecError(msg)
+    if rig.passes != 1 and rig.kind != "row":
+        msg = f"passes in [rig] applies to kind = \"row\" only (a platform driving the row there and back), got kind = {rig.kind!r}"
         raise SpecError(msg)
     if not 1.0 <= rig.imu_rate_hz <= 200.0:
         msg = f"imu_rate_hz in [rig] must be between 1 and 200 Hz (the VN-100's async rates), got {rig.imu_rate_hz}"

@@ -310,7 +310,8 @@ def _site_transform() -> np.ndarray:
 
 
 def write_row_session(sim: RowSim, store_path: Path, *, workers: int = 2) -> None:
-    """Write a simulated row pass (continuous session): camera, total station, VN-100, camera IMU."""
+    """Write a simulated row session (continuous; one pass or there and back): camera, total
+    station, VN-100, camera IMU."""
     SessionWriter = _session_writer()
     spec, rig, plan, sensor = sim.spec, sim.spec.rig, sim.plan, sim.sensor
     ids = [p.id for p in spec.plants]
@@ -325,7 +326,7 @@ def write_row_session(sim: RowSim, store_path: Path, *, workers: int = 2) -> Non
         "cam2platform": _mat(plan.cam2platform),
         "plant2row": {pid: _mat(m) for pid, m in zip(ids, plan.plant2row, strict=True)},
         "prism_lever_m": list(pp.prism_lever_m), "imu_lever_m": list(pp.imu_lever_m),
-        "row2site": _mat(site), "speed_m_s": rig.speed_m_s,
+        "row2site": _mat(site), "speed_m_s": rig.speed_m_s, "passes": rig.passes,
     }
     with SessionWriter(store_path, kind="continuous", metadata=_metadata(spec, "", plants=ids), config=config,
                        session_id=_session_id(spec, "row"), fsync=False) as w:
@@ -366,7 +367,8 @@ def write_row_session(sim: RowSim, store_path: Path, *, workers: int = 2) -> Non
                   yaw_deg=np.degrees(yaw + rng.normal(0, att_sd[0], len(ti))),
                   pitch_deg=np.degrees(pitch + rng.normal(0, att_sd[1], len(ti))),
                   roll_deg=np.degrees(roll + rng.normal(0, att_sd[2], len(ti))), accel_m_s2=acc, gyro_rad_s=gyr)
-        w.event("session", f"simulated row pass over {len(ids)} plants", plants=ids, frames=len(plan.t_ns))
+        what = "row pass" if rig.passes == 1 else "row there and back (2 passes)"
+        w.event("session", f"simulated {what} over {len(ids)} plants", plants=ids, frames=len(plan.t_ns), passes=rig.passes)
         labels = _add_labels(w, sensor)
         for i, frame in sim.frames(workers):
             t = int(plan.t_ns[i])

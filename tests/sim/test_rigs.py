@@ -56,3 +56,31 @@ def test_row_oblique_kinect_mount_as_in_seed_004_and_lever_arms():
     assert prism[:, 2] == pytest.approx(np.full(5, 1.55), abs=0.02)
     yaw, pitch, roll = plan.attitude(t)
     assert np.abs(np.degrees([yaw, pitch, roll])).max() < 2.0
+
+
+def test_row_there_and_back_sees_the_row_from_both_sides():
+    """passes = 2 (seed 004 §2.2): out along +x with the side camera at +y, a spin turn past the
+    row's end, back along -x with the camera at -y; smooth motion for the IMU models throughout."""
+    rig = _rig(kind="row", sensor="kinect_v2", height_m=0.94, tilt_deg=45, distance_m=0.6, passes=2, fps=30)
+    one = row_plan(_rig(kind="row", sensor="kinect_v2", height_m=0.94, tilt_deg=45, distance_m=0.6, fps=30), 5, np.random.default_rng(3))
+    plan = row_plan(rig, 5, np.random.default_rng(3))
+    n_one = len(one.t_ns)
+    # the outbound leg starts as the single pass does
+    assert np.abs(plan.cam2row[:n_one] - one.cam2row).max() < 1e-9
+    pos, fwd = plan.cam2row[:, :3, 3], plan.cam2row[:, :3, 2]
+    xs = [m[0, 3] for m in plan.plant2row]
+    out = pos[:, 1] > 0.5
+    back = pos[:, 1] < -0.5
+    for side, sign in ((out, 1), (back, -1)):
+        assert np.all(np.sign(fwd[side, 1]) == -sign)  # looking across at the row
+        assert pos[side, 0].min() <= xs[0] - 0.25 and pos[side, 0].max() >= xs[-1] + 0.25  # each pass covers the row
+    assert np.flatnonzero(out).max() < np.flatnonzero(back).min()  # out first, then back
+    assert pos[-1, 0] == pytest.approx(0.0, abs=0.02)  # back with the camera over x = 0
+    assert plan.duration_s == pytest.approx(len(plan.t_ns) / rig.fps, abs=1 / rig.fps)
+    # smooth: no position or heading jumps from frame to frame, speed never above the set speed
+    ref = plan.platform2row(plan.t_ns)
+    speed = np.linalg.norm(np.diff(ref[:, :2, 3], axis=0), axis=1) * rig.fps
+    assert speed.max() <= rig.speed_m_s * 1.02
+    yaw = np.unwrap(plan.attitude(plan.t_ns)[0])
+    assert np.degrees(yaw[-1] - yaw[0]) == pytest.approx(180.0, abs=3.0)
+    assert np.degrees(np.abs(np.diff(yaw))).max() < 2.5  # smoothstep over 4 s: at most 67.5 deg/s, 2.25 deg per frame

@@ -59,6 +59,8 @@ def test_row_defaults():
     ({"rigs": {}, "plants": [{"id": "A1"}]}, ["'rigs'", "top level"]),
     ({"session": {"site": "x"}, "plants": [{"id": "A1"}]}, ["'site'", "[session]"]),
     ({"plants": [{"id": "A1", "leaves": 2}]}, ["leaves", "'A1'", "between 3 and 16"]),
+    ({"rig": {"kind": "row", "passes": 3}, "plants": [{"id": "A1"}]}, ["passes", "between 1 and 2"]),
+    ({"rig": {"kind": "turntable", "passes": 2}, "plants": [{"id": "A1"}]}, ["passes", "row", "turntable"]),
 ])
 def test_bad_specs_name_key_and_plant(doc, words):
     with pytest.raises(SpecError) as e:
