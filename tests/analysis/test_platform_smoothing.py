@@ -81,3 +81,20 @@ def test_attitude_smoothing_survives_quaternion_sign_flips():
     q[::2] *= -1  # the same rotations, alternating quaternion signs
     out = smooth_attitude(t, Rotation.from_quat(q), np.array([1.0e9]))
     assert out.as_euler("ZYX", degrees=True)[0, 0] % 360 == pytest.approx(170 + 20 * 100 / 199, abs=1e-3)  # sample 100 of 200
+
+
+def test_frames_at_the_ends_of_the_streams_are_not_extrapolated_noise():
+    """The first and last frames of a session sit at the pose streams' ends; a half window's
+    quadratic extrapolated there doubles the noise. Over 200 noisy IMU streams the attitude error
+    at the first frame must stay close to the mid-stream error."""
+    rng = np.random.default_rng(5)
+    t_imu = np.arange(0, 3e9, 1e7).astype(np.int64)
+    frames = np.array([0, 1.5e9, 3e9 - 1e7]).astype(np.int64)  # first sample, middle, last sample
+    truth = Rotation.from_euler("ZYX", _euler(frames / 1e9), degrees=True)
+    err = []
+    for _ in range(200):
+        rot = Rotation.from_euler("ZYX", _euler(t_imu / 1e9) + rng.normal(0, 1, (len(t_imu), 3)) * [0.5, 0.1, 0.1], degrees=True)
+        err.append(np.degrees((smooth_attitude(t_imu, rot, frames).inv() * truth).magnitude()))
+    rms = np.sqrt(np.mean(np.square(err), axis=0))
+    # measured: ends 0.18 / 0.20 deg, middle 0.14 deg (the half-window quadratic: 0.33 / 0.36 deg)
+    assert rms[0] < 0.25 and rms[2] < 0.25 and rms[1] < 0.15, rms
