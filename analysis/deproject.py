@@ -211,6 +211,11 @@ class DeprojectParams:
     edge_mode: str = "mixed"
     stereo_erode_px: int = 0
     require_color: bool = True
+    # points whose colour pixel shows a nearer surface (:func:`colour_occluded`), for clouds whose
+    # colour decides what is plant (the rows' colour filter): "keep" them as any other point, "drop"
+    # them, or "flag" them (``Deprojected.occluded``) for the caller to decide
+    color_occluded: str = "keep"
+    occlusion_tolerance_m: float = 0.02
 
     def __post_init__(self) -> None:
         if self.edge_mode not in EDGE_MODES:
@@ -218,6 +223,9 @@ class DeprojectParams:
             raise ValueError(msg)
         if self.stereo_erode_px < 0:
             msg = f"DeprojectParams.stereo_erode_px must be >= 0, got {self.stereo_erode_px}"
+            raise ValueError(msg)
+        if self.color_occluded not in ("keep", "drop", "flag"):
+            msg = f"DeprojectParams.color_occluded {self.color_occluded!r} is unknown; use keep, drop or flag"
             raise ValueError(msg)
 
 
@@ -406,13 +414,44 @@ def stereo_fattening(z: np.ndarray, valid: np.ndarray, erode_px: int, jump_rel: 
     return valid & fat
 
 
+def colour_occluded(pts: np.ndarray, u: np.ndarray, v: np.ndarray, shape: tuple[int, int], cell_px: float,
+                    tolerance_m: float = 0.02) -> np.ndarray:
+    """Which points (colour camera frame, projected to colour pixels ``u, v``) the colour camera
+    does not see: a nearer surface covers their colour pixel, so the colour they would take is the
+    occluder's. The depth and colour cameras sit a baseline apart (Kinect v2: ~5 cm, D435i: 1.5 cm),
+    so the ground just behind a leaf's edge, as the depth camera sees it, lies under the leaf in the
+    colour image and is painted green; on a row seen at 45 deg those ground points pass the colour
+    filter as plant (a sparse green carpet between the stems that joined the stem feet of six
+    seedlings into one). libfreenect2's ``Registration::apply`` filters the same way with a depth
+    buffer in colour space.
+
+    The depth buffer holds per cell of ``2 x cell_px`` colour pixels (``cell_px``: one depth sample's
+    footprint, so a surface facing the camera puts ~4 samples in each cell and leaves no holes) the
+    nearest depth; a point is occluded when it lies more than ``tolerance_m`` behind that (a leaf's
+    own slope across a cell stays well inside 2 cm)."""
+    h, w = shape
+    cell = 2.0 * max(1.0, float(cell_px))
+    gh, gw = int(np.ceil(h / cell)), int(np.ceil(w / cell))
+    inside = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    cu = np.clip((u[inside] / cell).astype(np.int64), 0, gw - 1)
+    cv = np.clip((v[inside] / cell).astype(np.int64), 0, gh - 1)
+    z = pts[inside, 2]
+    buf = np.full((gh, gw), np.inf)
+    np.minimum.at(buf, (cv, cu), z)
+    out = np.zeros(len(pts), dtype=bool)
+    out[np.flatnonzero(inside)] = z > buf[cv, cu] + tolerance_m
+    return out
+
+
 @dataclass
 class Deprojected:
-    """Points (N, 3) in the colour camera frame, colours (N, 3) in [0, 1] or None, and counts."""
+    """Points (N, 3) in the colour camera frame, colours (N, 3) in [0, 1] or None, and counts;
+    ``occluded`` (N,) with ``color_occluded = "flag"``: the points whose colour is an occluder's."""
 
     points: np.ndarray
     colors: np.ndarray | None
     counts: dict[str, int]
+    occluded: np.ndarray | None = None
 
 
 def deproject(
@@ -453,8 +492,8 @@ def deproject(
     pts = np.stack([rx[ok] * zz, ry[ok] * zz, zz], axis=1)
     R, t = cam.depth_to_color[:3, :3], cam.depth_to_color[:3, 3]
     pts = pts @ R.T + t  # seed 003 eq. 2
-    cols = None
-    n_outside = 0
+    cols = occluded = None
+    n_outside = n_occluded = 0
     if color is not None:
         u, v = project(cam.color, pts)  # seed 003 eq. 4
         ui = np.rint(u)
@@ -463,9 +502,16 @@ def deproject(
         inside = np.isfinite(ui) & np.isfinite(vi) & (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
         cols = np.zeros((len(pts), 3))
         cols[inside] = color[vi[inside].astype(np.int64), ui[inside].astype(np.int64), :3] / 255.0
+        if params.color_occluded != "keep":
+            footprint = s * cam.color.fx / cam.depth.fx  # colour pixels between two depth samples
+            occluded = colour_occluded(pts, u, v, (h, w), footprint, params.occlusion_tolerance_m)
+            n_occluded = int(occluded.sum())
+            if params.color_occluded == "drop":
+                pts, cols, inside, occluded = pts[~occluded], cols[~occluded], inside[~occluded], None
         if params.require_color:
             n_outside = int((~inside).sum())
             pts, cols = pts[inside], cols[inside]
+            occluded = occluded[inside] if occluded is not None else None
     counts = {
         "pixels": int(n_pixels),
         "no_depth": n_nodepth,
@@ -474,6 +520,7 @@ def deproject(
         "edge_snapped": n_snapped,
         "stereo_fattening": n_fat,
         "outside_color": n_outside,
+        "color_occluded": n_occluded,
         "points": int(len(pts)),
     }
-    return Deprojected(points=pts, colors=cols, counts=counts)
+    return Deprojected(points=pts, colors=cols, counts=counts, occluded=occluded)

@@ -106,6 +106,16 @@ class ReconstructParams:
     background_reattach_m: float = 0.04  # turntable: clusters this close to the plant are the plant's (blades on unresolved petioles; remove_background)
     background_reattach_min_z_m: float = 0.04  # ... when they reach this high above the soil (the pot rim and clods do not)
     color_filter: str = "auto"  # auto: none on a turntable (pot removal suffices), exg_otsu on rows (seed 003)
+    # points whose colour pixel shows a nearer surface (deproject.colour_occluded) carry an
+    # occluder's colour: "neighbours" lets them skip the colour filter and keeps those higher than
+    # occlusion_ground_m above the ground, and lower ones within occlusion_neighbour_m of a plant
+    # point that passed it (_restore_occluded); "drop", "keep" (as any point); "auto": neighbours
+    # where the colour filter decides what is plant (rows) and the colour camera sits at least
+    # occlusion_baseline_m from the depth camera, keep otherwise (deproject_params)
+    color_occlusion: str = "auto"
+    occlusion_baseline_m: float = 0.03
+    occlusion_ground_m: float = 0.02
+    occlusion_neighbour_m: float = 0.005
     platform_step_m: float = 0.05
     platform_icp: bool = False  # optional: ICP on flat rows slides along the track (see docs)
     platform: dict[str, Any] | None = field(default=None, hash=False)  # overrides config["platform"]
@@ -121,6 +131,9 @@ class ReconstructParams:
             raise ValueError(msg)
         if self.axis not in ("auto", "data"):
             msg = f"axis {self.axis!r} is not one of auto, data"
+            raise ValueError(msg)
+        if self.color_occlusion not in ("auto", "neighbours", "drop", "keep"):
+            msg = f"color_occlusion {self.color_occlusion!r} is not one of auto, neighbours, drop, keep"
             raise ValueError(msg)
         if self.edge_mode not in (*EDGE_MODES, "auto"):
             msg = f"edge_mode {self.edge_mode!r} is not one of auto, {', '.join(EDGE_MODES)}"
@@ -230,22 +243,36 @@ def deproject_params(params: ReconstructParams, sess: Session) -> DeprojectParam
     kind = sensor_kind(sess)
     mode = params.edge_mode if params.edge_mode != "auto" else ("snap" if kind == "tof" else "mixed")
     erode = params.stereo_erode_px if params.stereo_erode_px is not None else STEREO_FATTENING_PX[kind]
+    occl = params.color_occlusion
+    if occl == "auto":
+        # the band of ground a leaf edge paints is baseline x f x (1/z_leaf - 1/z_ground) wide: a
+        # Kinect v2 (52 mm) at 45 deg over seedlings ~3 px, a D435i (15 mm) looking down < 1 px,
+        # below the colour lookup's own rounding, where the flagged points are mostly plant
+        baseline = float(np.linalg.norm(sess.model.depth_to_color[:3, 3]))
+        occl = "neighbours" if sess.angles_deg is None and baseline >= params.occlusion_baseline_m else "keep"
     return DeprojectParams(depth_range_m=params.depth_range_m, stride=effective_stride(params, sess), edge_jump_rel=params.edge_jump_rel,
-                           flying_tolerance_rel=params.flying_tolerance_rel, edge_mode=mode, stereo_erode_px=int(erode))
+                           flying_tolerance_rel=params.flying_tolerance_rel, edge_mode=mode, stereo_erode_px=int(erode),
+                           color_occluded={"neighbours": "flag"}.get(occl, occl))
 
 
-def _read_views(sess: Session, ks: list[int], params: ReconstructParams, timer: _Timer) -> tuple[list[o3d.geometry.PointCloud], list[dict[str, Any]]]:
+def _read_views(sess: Session, ks: list[int], params: ReconstructParams, timer: _Timer
+                ) -> tuple[list[o3d.geometry.PointCloud], list[dict[str, Any]], list[o3d.geometry.PointCloud]]:
+    """Per view: the cloud, its info, and the points whose colour is an occluder's
+    (``DeprojectParams.color_occluded = "flag"``; empty clouds otherwise)."""
     dp = deproject_params(params, sess)
-    clouds, infos = [], []
+    clouds, infos, hidden = [], [], []
     for k in ks:
         v = sess.view(k)
         timer.mark("read")
         d = deproject(v.depth, sess.model, v.color, dp)
-        pc = _to_cloud(d.points, d.colors).voxel_down_sample(params.view_voxel_m)
+        occ = d.occluded if d.occluded is not None else np.zeros(len(d.points), dtype=bool)
+        cols = d.colors[~occ] if d.colors is not None else None
+        pc = _to_cloud(d.points[~occ], cols).voxel_down_sample(params.view_voxel_m)
+        hidden.append(_to_cloud(d.points[occ], None).voxel_down_sample(params.view_voxel_m))
         timer.mark("deproject")
         clouds.append(pc)
         infos.append({"view": k, "frame_index": v.index, "angle_deg": v.angle_deg, "deproject": d.counts, "points": len(pc.points)})
-    return clouds, infos
+    return clouds, infos, hidden
 
 
 def _edge_summary(n: int, edges: list[Edge]) -> list[dict[str, Any]]:
@@ -403,7 +430,7 @@ def _soil_plane(scene: o3d.geometry.PointCloud, params: ReconstructParams, turnt
 
 def _finish(
     merged: o3d.geometry.PointCloud, params: ReconstructParams, counts: dict[str, int], timer: _Timer,
-    report: dict[str, Any], origin: np.ndarray | None, turntable: bool,
+    report: dict[str, Any], origin: np.ndarray | None, turntable: bool, occluded: o3d.geometry.PointCloud | None = None,
 ) -> tuple[o3d.geometry.PointCloud, o3d.geometry.PointCloud, Plane, np.ndarray]:
     # level first: soil / pot / plate removal is a cheap height cut afterwards, so the
     # neighbourhood filters only run on the plant's points (a fifth of the scene on a turntable)
@@ -415,6 +442,16 @@ def _finish(
     plant = remove_pot(scene, soil_tolerance=params.soil_tolerance_m) if turntable else select(
         scene, np.asarray(scene.points)[:, 2] > params.soil_tolerance_m
     )
+    n_occluded = 0
+    if occluded is not None and len(occluded.points) and plant.has_colors():
+        # the points whose colour is an occluder's go through the outlier filters with the others,
+        # marked by a colour no camera gives (_restore_occluded decides on them after the colour filter)
+        q = np.asarray(occluded.transform(world2plant).points)
+        q = q[q[:, 2] > params.soil_tolerance_m]
+        n_occluded = counts["color_occluded"] = len(q)
+        cols = np.vstack([np.asarray(plant.colors), np.full((len(q), 3), OCCLUDED_COLOR)])
+        plant = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.vstack([np.asarray(plant.points), q])))
+        plant.colors = o3d.utility.Vector3dVector(cols)
     counts["soil_pot_removed"] = len(plant.points)
     plant = statistical_outlier_removal(plant, params.sor_neighbors, params.sor_std_ratio)
     counts["statistical_outlier"] = len(plant.points)
@@ -428,18 +465,65 @@ def _finish(
     cf = params.color_filter if params.color_filter != "auto" else ("none" if turntable else "exg_otsu")
     if cf != "none" and plant.has_colors() and len(plant.points):
         # on rows the soil is rough: the height cut leaves clods, the colour filter removes them
-        mask = {"table1": table1_color_mask, "g_minus_r": g_minus_r_mask, "exg_otsu": exg_otsu_mask}[cf](plant)
-        plant = apply_mask(plant, mask)
+        hidden = np.all(np.asarray(plant.colors) == OCCLUDED_COLOR, axis=1)
+        mask = {"table1": table1_color_mask, "g_minus_r": g_minus_r_mask, "exg_otsu": exg_otsu_mask}[cf](select(plant, ~hidden))
+        full = np.zeros(len(hidden), dtype=bool)
+        full[~hidden] = mask
+        if n_occluded:
+            full |= _restore_occluded(np.asarray(plant.points), full, hidden, params, counts)
+        plant = apply_mask(plant, full)
         counts["color_filter"] = len(plant.points)
+    if n_occluded:  # a kept colour-occluded point takes its nearest neighbour's colour
+        _recolour(plant, np.all(np.asarray(plant.colors) == OCCLUDED_COLOR, axis=1))
     report["color_filter"] = cf
     timer.mark("plant")
     soil = plane.transformed(world2plant)
     return plant, scene, soil, world2plant
 
 
+#: the colour that marks colour-occluded points between the outlier filters and the colour filter
+OCCLUDED_COLOR = -1.0
+
+
+def _restore_occluded(pts: np.ndarray, passed: np.ndarray, hidden: np.ndarray, params: ReconstructParams,
+                      counts: dict[str, int]) -> np.ndarray:
+    """Which of the ``hidden`` points (levelled; their colour was an occluder's, so they had no say
+    in the colour filter) are plant. What the filter is for, soil and clods, lies low: a hidden point
+    higher than ``occlusion_ground_m`` is plant (a lower leaf's strip under an upper leaf's edge in
+    the colour image: the colour camera sits to the same side in every view of a single pass, so no
+    view may show it in colour, and dropping it cuts leaves apart); a lower one is plant only within
+    ``occlusion_neighbour_m`` of a point that passed the filter (a stem foot); the rest is the ground
+    behind leaf edges, painted with the leaf's colour."""
+    from scipy.spatial import cKDTree
+
+    out = np.zeros(len(pts), dtype=bool)
+    idx = np.flatnonzero(hidden)
+    if not len(idx):
+        return out
+    high = pts[idx, 2] > params.occlusion_ground_m
+    if passed.any():
+        d, _ = cKDTree(pts[passed]).query(pts[idx], distance_upper_bound=params.occlusion_neighbour_m)
+        high |= d <= params.occlusion_neighbour_m
+    out[idx[high]] = True
+    counts["color_occluded_restored"] = int(high.sum())
+    return out
+
+
+def _recolour(cloud: o3d.geometry.PointCloud, marked: np.ndarray) -> None:
+    """Give the ``marked`` points of ``cloud`` their nearest unmarked neighbour's colour."""
+    from scipy.spatial import cKDTree
+
+    if not marked.any() or marked.all():
+        return
+    pts, cols = np.asarray(cloud.points), np.asarray(cloud.colors).copy()
+    _, j = cKDTree(pts[~marked]).query(pts[marked])
+    cols[marked] = cols[~marked][j]
+    cloud.colors = o3d.utility.Vector3dVector(cols)
+
+
 def _turntable(sess: Session, params: ReconstructParams, report: dict[str, Any], timer: _Timer) -> ReconstructionResult:
     angles = np.asarray(sess.angles_deg, float)
-    clouds, infos = _read_views(sess, list(range(len(sess))), params, timer)
+    clouds, infos, _ = _read_views(sess, list(range(len(sess))), params, timer)
     rp = params.registration
     if params.axis == "data":
         axis = estimate_axis_from_data(clouds, list(angles), voxel=0.006)
@@ -569,7 +653,7 @@ def _platform(sess: Session, params: ReconstructParams, report: dict[str, Any], 
     if len(ks) < params.min_views:
         msg = f"{sess.path}: only {len(ks)} frames selected along the track (need >= {params.min_views}); drive further or lower platform_step_m"
         raise TooFewViewsError(msg)
-    clouds, infos = _read_views(sess, ks, params, timer)
+    clouds, infos, hidden = _read_views(sess, ks, params, timer)
     rp = params.registration
     if params.platform_icp:
         prepared = [prepare(c, rp.voxel_size) for c in clouds]
@@ -584,6 +668,7 @@ def _platform(sess: Session, params: ReconstructParams, report: dict[str, Any], 
         raise RegistrationError(msg)
     counts: dict[str, int] = {"views_points": int(sum(len(clouds[i].points) for i in used))}
     merged = merge([clouds[i] for i in used], [poses[i] for i in used], params.output_voxel_m)
+    occluded = merge([hidden[i] for i in used], [poses[i] for i in used], params.output_voxel_m)
     if not z_up:
         # first camera frame: level with up = against the mean viewing direction
         fwd = np.mean([p[:3, 2] for p in poses], axis=0)
@@ -592,10 +677,11 @@ def _platform(sess: Session, params: ReconstructParams, report: dict[str, Any], 
         T = np.eye(4)
         T[:3, :3] = rodrigues_rotation(-fwd)
         merged.transform(T)
+        occluded.transform(T)
         poses = [T @ p for p in poses]
     counts["merged_voxel"] = len(merged.points)
     timer.mark("merge")
-    plant, scene, soil, world2plant = _finish(merged, params, counts, timer, report, None, turntable=False)
+    plant, scene, soil, world2plant = _finish(merged, params, counts, timer, report, None, turntable=False, occluded=occluded)
     report["points"] = counts
     return ReconstructionResult(plant, scene, soil, [world2plant @ poses[i] for i in used], report)
 
@@ -635,7 +721,8 @@ def _reconstruct_session(store_path: str | Path, params: ReconstructParams) -> R
     }
     report["stride"] = effective_stride(params, sess)
     dp = deproject_params(params, sess)
-    report["deproject"] = {"sensor_kind": sensor_kind(sess), "edge_mode": dp.edge_mode, "stereo_erode_px": dp.stereo_erode_px}
+    report["deproject"] = {"sensor_kind": sensor_kind(sess), "edge_mode": dp.edge_mode, "stereo_erode_px": dp.stereo_erode_px,
+                           "color_occluded": dp.color_occluded}
     turntable = sess.angles_deg is not None
     report["rig"] = "turntable" if turntable else "platform"
     if "continuous" in sess.info:

@@ -98,9 +98,9 @@ def test_stereo_fattening_removes_the_spread_pixel_only():
 
 def test_edge_handling_follows_the_sensor():
     kinect = SimpleNamespace(info={"camera_info": {"model": "Microsoft Kinect v2"}}, camera="kinect_v2",
-                             model=_cam(512, 424))
-    d435 = SimpleNamespace(info={"camera_info": {"model": "Intel RealSense D435I"}}, camera="d435i", model=_cam(640, 480))
-    other = SimpleNamespace(info={}, camera="cam0", model=_cam())
+                             model=_cam(512, 424), angles_deg=None)
+    d435 = SimpleNamespace(info={"camera_info": {"model": "Intel RealSense D435I"}}, camera="d435i", model=_cam(640, 480), angles_deg=None)
+    other = SimpleNamespace(info={}, camera="cam0", model=_cam(), angles_deg=None)
     assert [sensor_kind(s) for s in (kinect, d435, other)] == ["tof", "stereo", "unknown"]
     p = ReconstructParams()
     assert (deproject_params(p, kinect).edge_mode, deproject_params(p, kinect).stereo_erode_px) == ("snap", 0)
@@ -134,3 +134,81 @@ def test_colour_camera_decides_which_mixed_pixels_are_leaf():
     inner = (v > 20.5) & (v < 38.5)  # the rows with mixed margins
     assert np.isclose(u[inner].min(), 25) and np.isclose(u[inner].max(), 53)  # the leaf spans its true columns
     assert not np.any(np.abs(d.points[:, 2] - 0.85) < 1e-6) and not np.any(np.abs(d.points[:, 2] - 1.05) < 1e-6)
+
+
+def test_points_the_colour_camera_cannot_see_are_dropped_where_colour_decides():
+    """The colour camera sits 5 cm to the side (Kinect v2 class): the soil just right of a leaf, as
+    the depth camera sees it, is behind the leaf for the colour camera and would take the leaf's
+    green (the parallax between 0.8 m and 1.1 m is fx * 0.05 * (1/0.8 - 1/1.1) = 6.2 px)."""
+    fx, b = 365.46, 0.05
+    intr = {"width": 80, "height": 60, "fx": fx, "fy": fx, "ppx": 40, "ppy": 30, "model": "none", "coeffs": [0.0] * 5}
+    cam = CameraModel.from_dict({"depth_intrinsics": intr, "color_intrinsics": intr,
+                                 "depth_to_color": {"rotation": [1, 0, 0, 0, 1, 0, 0, 0, 1], "translation": [b, 0, 0]},
+                                 "depth_scale": 0.001})
+    depth = np.full((60, 80), 1100, np.uint16)
+    depth[20:40, 25:55] = 800
+    color = np.zeros((60, 80, 3), np.uint8)
+    color[:] = (120, 90, 60)
+    shift = fx * b / 0.8  # the leaf in the colour image
+    color[20:40, int(np.ceil(25 + shift)):int(np.ceil(55 + shift))] = (40, 160, 40)
+    base = DeprojectParams(depth_range_m=(0.5, 1.6), edge_jump_rel=None)
+    keep = deproject(depth, cam, color, base)
+    drop = deproject(depth, cam, color, DeprojectParams(depth_range_m=(0.5, 1.6), edge_jump_rel=None, color_occluded="drop"))
+    flag = deproject(depth, cam, color, DeprojectParams(depth_range_m=(0.5, 1.6), edge_jump_rel=None, color_occluded="flag"))
+    soil_keep = keep.points[:, 2] > 1.0
+    green_soil = soil_keep & (keep.colors[:, 1] > 0.5)
+    assert 100 <= green_soil.sum() <= 140  # ~6 columns x 20 rows of soil painted with the leaf
+    # all of them, and at most one more column (the depth buffer's cells are 2 colour pixels wide)
+    assert green_soil.sum() <= drop.counts["color_occluded"] <= green_soil.sum() + 20
+    assert not np.any((drop.points[:, 2] > 1.0) & (drop.colors[:, 1] > 0.5))  # no green soil left
+    assert np.sum(drop.points[:, 2] < 0.9) == np.sum(keep.points[:, 2] < 0.9) == 600  # every leaf point kept
+    assert keep.counts["color_occluded"] == 0 and keep.occluded is None
+    assert len(flag.points) == len(keep.points) and flag.occluded.sum() == drop.counts["color_occluded"]
+    assert np.all(flag.points[flag.occluded, 2] > 1.0)  # only soil is flagged
+
+
+def test_colour_occluded_points_are_flagged_on_rows_seen_by_a_wide_baseline_camera():
+    def cam(baseline):
+        intr = {"width": 80, "height": 60, "fx": 365.46, "fy": 365.46, "ppx": 40, "ppy": 30, "model": "none", "coeffs": [0.0] * 5}
+        return CameraModel.from_dict({"depth_intrinsics": intr, "color_intrinsics": intr, "depth_scale": 0.001,
+                                      "depth_to_color": {"rotation": [1, 0, 0, 0, 1, 0, 0, 0, 1], "translation": [-baseline, 0, 0]}})
+
+    sess = SimpleNamespace(info={"camera_info": {"model": "Kinect v2"}}, camera="kinect_v2", angles_deg=None,
+                           model=cam(0.052), session_id="x")
+    params = ReconstructParams(stride=1)
+    assert deproject_params(params, sess).color_occluded == "flag"  # a row: the colour filter decides what is plant
+    sess.model = cam(0.015)  # a D435i's colour camera: its parallax band is under a pixel
+    assert deproject_params(params, sess).color_occluded == "keep"
+    sess.model = cam(0.052)
+    sess.angles_deg = np.zeros(3)
+    assert deproject_params(params, sess).color_occluded == "keep"
+    assert deproject_params(ReconstructParams(stride=1, color_occlusion="drop"), sess).color_occluded == "drop"
+    with pytest.raises(ValueError, match="color_occlusion"):
+        ReconstructParams(color_occlusion="maybe")
+
+
+def test_colour_occluded_points_near_the_plant_are_restored_after_the_colour_filter():
+    """Row clouds: the colour-occluded points skip the colour filter; those above 2 cm (no soil
+    there) and lower ones next to a plant point that passed it come back, the ground behind the leaf
+    edges (low and far from any plant point) does not."""
+    from phenorig.analysis.reconstruct.pipeline import _restore_occluded
+
+    g = np.arange(0, 0.05, 0.001)
+    leaf = np.array([[x, y, 0.08] for x in g for y in g[:20]])  # passed the colour filter, 8 cm up
+    foot = np.array([[0.3, 0.3, 0.005 + 0.001 * k] for k in range(10)])  # passed: a stem foot
+    clod = np.array([[0.5, 0.5, 0.01]])  # failed the colour filter (brown)
+    strip = np.array([[x, 0.0205 + 0.002 * k, 0.08] for x in g for k in range(3)])  # hidden, along the leaf, up to 5.5 mm off
+    foot_hidden = np.array([[0.303, 0.3, 0.008 + 0.001 * k] for k in range(4)])  # hidden, low, 3 mm from the foot
+    carpet = np.array([[0.1 + 0.01 * k, 0.1, 0.008] for k in range(10)])  # hidden, green-painted ground, far from both
+    pts = np.vstack([leaf, foot, clod, strip, foot_hidden, carpet])
+    n_vis = len(leaf) + len(foot) + len(clod)
+    passed = np.zeros(len(pts), dtype=bool)
+    passed[: len(leaf) + len(foot)] = True
+    hidden = np.zeros(len(pts), dtype=bool)
+    hidden[n_vis:] = True
+    counts: dict[str, int] = {}
+    keep = _restore_occluded(pts, passed, hidden, ReconstructParams(), counts)
+    assert not keep[:n_vis].any()  # decides on the hidden points only
+    assert keep[n_vis:n_vis + len(strip) + len(foot_hidden)].all()
+    assert not keep[n_vis + len(strip) + len(foot_hidden):].any()  # no carpet
+    assert counts["color_occluded_restored"] == len(strip) + len(foot_hidden)
