@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from phenorig.analysis.errors import AnalysisError
-from phenorig.analysis.segment.row import RowParams, apply_unobservable, nadir_unobservable, row_plant_params, split_row, top_down_view
+from phenorig.analysis.segment.row import RowParams, RowSplit, apply_unobservable, nadir_unobservable, row_plant_params, split_row, top_down_view
 from phenorig.analysis.traits.plant import PlantParams, PlantTraits, measure_plant
 from phenorig.analysis.traits.table import write_tables
 from phenorig.store import SessionReader
@@ -160,20 +160,8 @@ def analyze_session(store_path: str | Path, out_dir: str | Path, params: Analyze
             write_tables(out, [], {"store": str(store_path), "status": res.status})
             return res
         res.problems.extend(split.problems)
-        # seed 003's nadir mount sees the lower stem of few plants: say so instead of "no stem found"
-        nadir = top_down_view(rec.view_poses)
-        positions = [p.position_m for p in split.plants]
-        for i, rp in enumerate(split.plants):
-            spacing = _local_spacing(positions, i)
-            pp = replace(params.plant, species=species.get(rp.plant_id, species["*"]), ground_area_m2=spacing * params.inter_row_m)
-            pp = row_plant_params(pp, points[rp.mask], rec.view_poses, rp.stem_foot_xy)
-            pt = _measure(points[rp.mask], pp, rp.plant_id, res.session_id)
-            if nadir:
-                apply_unobservable(pt, nadir_unobservable(points[rp.mask], rp.foot_xy))
-            pt.position_m = rp.position_m
-            pt.provenance["position_m"] = {"method": split.method, "source": "seed 003 §2.3 (density clustering + bbox merge)" if split.method == "density_bbox" else "stem feet + geodesic assignment"}
-            plants.append(pt)
-            masks.append(rp.mask)
+        plants = measure_row(points, split, rec.view_poses, params, species, res.session_id)
+        masks = [rp.mask for rp in split.plants]
     else:
         pid = str(metadata.get("plant_id", "")) or res.session_id[:8]
         pp = replace(params.plant, species=species.get(pid, species["*"]))
@@ -206,6 +194,29 @@ def analyze_session(store_path: str | Path, out_dir: str | Path, params: Analyze
         n_bad = len(failed)
         res.status = f"partial: {n_bad} of {len(plants)} plants not ok" + (f"; {'; '.join(res.problems)}" if res.problems else "")
     return res
+
+
+def measure_row(points: np.ndarray, split: RowSplit, view_poses: list[np.ndarray], params: AnalyzeParams = AnalyzeParams(),
+                species: dict[str, str] | None = None, session_id: str = "") -> list[PlantTraits]:
+    """Measure each plant of a split row cloud (z up, ground z = 0) seen from ``view_poses``
+    (cam2row): its share of the row's ground for the leaf area index, ``row_plant_params`` from the
+    views, and, under top-down cameras only (``top_down_view``), the stem traits the canopy hid
+    reported as not observable (seed 003's nadir mount sees the lower stem of few plants)."""
+    species = species or {"*": params.species or params.plant.species}
+    nadir = top_down_view(view_poses)
+    positions = [p.position_m for p in split.plants]
+    plants = []
+    for i, rp in enumerate(split.plants):
+        spacing = _local_spacing(positions, i)
+        pp = replace(params.plant, species=species.get(rp.plant_id, species["*"]), ground_area_m2=spacing * params.inter_row_m)
+        pp = row_plant_params(pp, points[rp.mask], view_poses, rp.stem_foot_xy)
+        pt = _measure(points[rp.mask], pp, rp.plant_id, session_id)
+        if nadir:
+            apply_unobservable(pt, nadir_unobservable(points[rp.mask], rp.foot_xy))
+        pt.position_m = rp.position_m
+        pt.provenance["position_m"] = {"method": split.method, "source": "seed 003 §2.3 (density clustering + bbox merge)" if split.method == "density_bbox" else "stem feet + geodesic assignment"}
+        plants.append(pt)
+    return plants
 
 
 def _local_spacing(positions: list[float], i: int) -> float:

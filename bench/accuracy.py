@@ -23,7 +23,11 @@ platform over the seedling rows both row papers measured — seed 003 drove over
 and says its top-down method "is mainly applicable to crop seedlings" (§4), seed 004 §2.2 over V1-V4
 maize at 0.13 m). ``--row-overlap 10`` adds the older, harder row of 3-8 leaf maize at the same
 0.13 m (canopies up to 0.56 m wide, neighbours' leaves crossing over each other), reported
-separately as ``row-overlap/...``: a stress case beyond both papers' conditions. noise_scale 1.
+separately as ``row-overlap/...``: a stress case beyond both papers' conditions. ``--row-sides 10``
+adds the seedling row's own plants (same seed) scanned as seed 004 did: a Kinect v2 0.94 m up, 45
+deg down, on the side of a platform that drives the row there and back so the camera sees it from
+both sides, the two passes merged in the total station's frame (``row-2sided/...``): what a
+top-down pass cannot see under the neighbours' leaves. noise_scale 1.
 Turntable cameras are raised for plants taller than the default mount frames (``_framing_height``),
 as an operator would; the analysis reports a cut-off plant as ``partial`` (reconstruct/framing.py).
 
@@ -70,7 +74,13 @@ GOALS: dict[str, tuple[float | None, float | None, str]] = {
 SEED_MAPE = {"height_m": 4.93, "length_m": 4.32, "max_width_m": 4.06, "area_m2": 10.51, "total_leaf_area_m2": 7.8}
 
 
-def cases(n_maize: int, n_beets: int, n_row: int, sensors: tuple[str, ...], n_row_overlap: int = 0) -> list[dict[str, Any]]:
+#: seed 004 §2.1-2.2: a Kinect v2 at 0.94 m, 45 deg down, on the side of a platform that scans the
+#: row from both sides (there and back, merged in the total station's frame)
+TWO_SIDED_RIG = {"height_m": 0.94, "tilt_deg": 45.0, "distance_m": 0.6, "passes": 2}
+
+
+def cases(n_maize: int, n_beets: int, n_row: int, sensors: tuple[str, ...], n_row_overlap: int = 0,
+          n_row_sides: int = 0) -> list[dict[str, Any]]:
     """The benchmark plan: turntable plants across growth stages per sensor, plus the rows (module doc)."""
     out = []
     for sensor in sensors:
@@ -83,6 +93,9 @@ def cases(n_maize: int, n_beets: int, n_row: int, sensors: tuple[str, ...], n_ro
     if n_row_overlap:  # 3-8 leaves at the same spacing: interpenetrating canopies
         out.append({"rig": "row", "sensor": "d435i", "species": "maize", "leaves": [3 + i % 6 for i in range(n_row_overlap)], "seed": 300,
                     "group": "row-overlap"})
+    if n_row_sides:  # the seedling row's plants (same seed: same plants, same placement) seen from both sides
+        out.append({"rig": "row", "sensor": "kinect_v2", "species": "maize", "leaves": [3 + i % 3 for i in range(n_row_sides)], "seed": 301,
+                    "group": "row-2sided", "rig_extra": TWO_SIDED_RIG})
     return out
 
 
@@ -95,6 +108,7 @@ def _spec(case: dict[str, Any], views: int, resolution: tuple[int, int] | None =
     rig: dict[str, Any] = {"kind": case["rig"], "sensor": case["sensor"], "seed": case["seed"], "noise_scale": 1.0}
     if case["rig"] != "row":
         rig["views"] = views
+    rig.update(case.get("rig_extra", {}))
     if resolution and case["sensor"] == "d435i":
         rig["resolution"] = list(resolution)
     spec = parse_spec({"rig": rig, "plants": plants, "session": {"campaign": "accuracy"}})
@@ -194,21 +208,18 @@ def _run_case_clouds(case: dict[str, Any], work: str, leaf_area: str | None, mar
 def _row_from_cloud(case: dict[str, Any], ply: Path, sim_dir: Path, params: Any) -> list[dict[str, Any]]:
     """Clouds mode on a row: the fused row cloud of an earlier stores run, split again into plants
     (ids in the spec's order, as the session metadata lists them) and measured."""
-    from phenorig.analysis.segment.row import apply_unobservable, nadir_unobservable, row_plant_params, split_row
-    from phenorig.analysis.traits.plant import measure_plant
+    from phenorig.analysis.segment.row import split_row
+    from phenorig.analysis.session import AnalyzeParams, measure_row
 
     ids = [p["id"] for p in json.loads((sim_dir / "manifest.json").read_text())["spec"]["plants"]]
     pts = _read_ply_xyz(ply)
     prov = ply.parent / "traits.provenance.json"
     poses = json.loads(prov.read_text()).get("reconstruction", {}).get("view_poses_cam2plant") if prov.exists() else None
+    split = split_row(pts, ids)
     out = []
-    for rp in split_row(pts, ids).plants:
+    for rp, p in zip(split.plants, measure_row(pts, split, np.asarray(poses or [], float), AnalyzeParams(plant=params)), strict=True):
         tf = sim_dir / rp.plant_id / "truth.json"
         truth = json.loads(tf.read_text()) if tf.exists() else None
-        p = measure_plant(pts[rp.mask], row_plant_params(params, pts[rp.mask], poses, rp.stem_foot_xy), plant_id=rp.plant_id)
-        # the benchmark's row camera looks straight down (seed 003 §2.1): stem traits it cannot see
-        # are reported as not observable, not scored
-        apply_unobservable(p, nadir_unobservable(pts[rp.mask], rp.foot_xy))
         axis = np.array([*p.segmentation.stem.centre_xy, 0.0]) if p.segmentation is not None else np.array([*rp.foot_xy, 0.0])
         out.append(_compare(case, p, truth, axis, invariant=True))
     return out
@@ -413,6 +424,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--beets", type=int, default=5)
     ap.add_argument("--row", type=int, default=10, help="plants in the seedling row (3-5 leaves, 0.13 m)")
     ap.add_argument("--row-overlap", type=int, default=10, help="plants in the overlapping row (3-8 leaves, 0.13 m); 0 to skip")
+    ap.add_argument("--row-sides", type=int, default=10,
+                    help="plants of the seedling row scanned from both sides (Kinect v2 at 45 deg, there and back: seed 004); 0 to skip")
     ap.add_argument("--sensors", default="d435i,kinect_v2")
     ap.add_argument("--views", type=int, default=36, help="turntable views per session (stores mode)")
     ap.add_argument("--resolution", default=None, help="stores mode: D435i mode WxH, e.g. 640x480 (default the spec's 1280x720)")
@@ -423,7 +436,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--per-plant", action="store_true", help="also print one diagnostics line per plant (leaf matches, stem diameter)")
     a = ap.parse_args(argv)
-    plan = cases(a.maize, a.beets, a.row, tuple(a.sensors.split(",")), a.row_overlap)
+    plan = cases(a.maize, a.beets, a.row, tuple(a.sensors.split(",")), a.row_overlap, a.row_sides)
     noise = {kv.split("=")[0]: float(kv.split("=")[1]) for kv in a.noise_mm.split(",")}
     t0 = time.perf_counter()
     work = a.work or tempfile.mkdtemp(prefix="phenorig-acc-")

@@ -29,17 +29,23 @@ def truth_scene(plant_dir: str | Path) -> Any:
     return scene
 
 
-def analysis_to_sim(store: str | Path, frame_index: int, pose0: np.ndarray) -> np.ndarray:
+def analysis_to_sim(store: str | Path, frame_index: int, pose0: np.ndarray, plant_id: str | None = None) -> np.ndarray:
     """4x4: the analysis' plant frame -> the simulator's plant frame, through the true pose of camera
-    frame ``frame_index`` whose estimated colour-camera pose is ``pose0``."""
+    frame ``frame_index`` whose estimated colour-camera pose is ``pose0``. A row session holds many
+    plants: ``plant_id`` names the one whose frame is wanted (default the first)."""
     r = SessionReader(store)
     cam = r.stream(f"cameras/{r.cameras()[0]}")
     st, cal = cam.attrs["sim_truth"], cam.attrs["calibration"]
     d2c = np.eye(4)
     d2c[:3, :3] = np.reshape(cal["depth_to_color"]["rotation"], (3, 3))
     d2c[:3, 3] = cal["depth_to_color"]["translation"]
-    color2tt = np.asarray(st["cam2turntable"][frame_index]) @ np.linalg.inv(d2c)
-    return np.linalg.inv(np.asarray(st["plant2turntable"])) @ color2tt @ np.linalg.inv(pose0)
+    if "cam2row" in st:
+        plants = st["plant2row"]
+        plant2world = np.asarray(plants[plant_id] if plant_id is not None else next(iter(plants.values())))
+        cam2world = np.asarray(st["cam2row"][frame_index])
+    else:
+        plant2world, cam2world = np.asarray(st["plant2turntable"]), np.asarray(st["cam2turntable"][frame_index])
+    return np.linalg.inv(plant2world) @ cam2world @ np.linalg.inv(d2c) @ np.linalg.inv(pose0)
 
 
 def distances_mm(points: np.ndarray, T: np.ndarray, scene: Any) -> np.ndarray:

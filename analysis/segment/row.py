@@ -341,8 +341,8 @@ def top_down_view(view_poses: list[np.ndarray] | np.ndarray, params: Observabili
 
 
 def nadir_noise_ratio(view_poses: list[np.ndarray] | np.ndarray, point: np.ndarray, max_off_axis_deg: float = 45.0) -> float:
-    """Across-blade noise variance relative to the blade-normal one for a plant at ``point`` under
-    top-down cameras (``LeafParams.lateral_noise_ratio``).
+    """Across-blade noise variance relative to the blade-normal one for a plant at ``point`` seen by
+    a row's cameras (``LeafParams.lateral_noise_ratio``).
 
     Depth noise runs along the viewing rays. Over the views that see ``point`` (ray within
     ``max_off_axis_deg`` of the optical axis: a D435i's depth field is 87 x 58 deg) the rays' second
@@ -350,7 +350,7 @@ def nadir_noise_ratio(view_poses: list[np.ndarray] | np.ndarray, point: np.ndarr
     vertical part, which the blade-normal scatter of a cross-section measures: the ratio is
     (D_xx + D_yy) / 2 / D_zz. The simulated row (36 views along 1.7 m at 1.1 m): 0.11, where a
     turntable's 25 deg views would give 2.3; there the isotropic 1 is what the benchmark bears out,
-    so this is for top-down sessions only (:func:`top_down_view`).
+    so this is for row sessions only (the two-sided row's 45 deg views from both sides: 0.39-0.42).
 
     A per-cross-section model (each slice's lateral and normal directions through D) was tried on
     the benchmark row and removed less of the width bias (mean per-leaf error -6.8 %, against -2.2 %
@@ -372,17 +372,23 @@ def row_plant_params(params: Any, points: np.ndarray, view_poses: list[np.ndarra
                      foot_xy: np.ndarray | None = None) -> Any:
     """A row plant's ``PlantParams`` (phenorig.analysis.traits.plant) from the session's: its organ
     segmentation keeps the leaves that do not reach the stem (``OrganParams.detached_leaves``: the
-    split gave them to it), and under top-down cameras (``view_poses``, :func:`top_down_view`) its
-    widths take the across-blade noise of the views' rays (:func:`nadir_noise_ratio`) and its
-    projected area is seed 003's grid occupancy of the points (``CanopyParams.projected``: the
-    vertical depth noise leaves the silhouette alone; on the seedling row the leaf outlines read
-    20.1 % MAPE, bias -12.5 %, the grid 12.8 %); ``foot_xy``, the stem foot the split found
-    (``RowPlant.stem_foot_xy``), becomes the canopy model's point on the ground
-    (``PlantParams.foot_xy``: the lowest stem is hidden under the leaves)."""
+    split gave them to it); its widths take the across-blade noise of the views' rays
+    (:func:`nadir_noise_ratio`: 0.11 under the seedling row's top-down D435i, 0.39-0.42 under the
+    two-sided row's 45 deg Kinect v2, whose leaf widths it took from 9.2 to 6.0 % MAPE and total leaf
+    area from 9.3 to 4.6 %); and under top-down cameras (:func:`top_down_view`) its projected area
+    is seed 003's grid occupancy of the points (``CanopyParams.projected``: the vertical depth noise
+    leaves the silhouette alone; on the seedling row the leaf outlines read 20.1 % MAPE, bias
+    -12.5 %, the grid 12.8 %; oblique rays widen the silhouette: 26 % on the two-sided row, 5.3 %
+    from the outlines) and ``foot_xy``, the stem foot the split found (``RowPlant.stem_foot_xy``),
+    becomes the canopy model's point on the ground (``PlantParams.foot_xy``: the lowest stem is
+    hidden under the leaves)."""
     out = replace(params, organs=replace(params.organs, detached_leaves=True))
-    if view_poses is not None and len(view_poses) and top_down_view(view_poses):
-        ratio = nadir_noise_ratio(view_poses, np.median(np.asarray(points, dtype=np.float64).reshape(-1, 3), axis=0))
-        out = replace(out, leaf=replace(out.leaf, lateral_noise_ratio=ratio), canopy=replace(out.canopy, projected="grid"))
+    if view_poses is None or not len(view_poses):
+        return out
+    ratio = nadir_noise_ratio(view_poses, np.median(np.asarray(points, dtype=np.float64).reshape(-1, 3), axis=0))
+    out = replace(out, leaf=replace(out.leaf, lateral_noise_ratio=ratio))
+    if top_down_view(view_poses):
+        out = replace(out, canopy=replace(out.canopy, projected="grid"))
         if foot_xy is not None:
             out = replace(out, foot_xy=(float(foot_xy[0]), float(foot_xy[1])))
     return out

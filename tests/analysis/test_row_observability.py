@@ -85,7 +85,8 @@ def test_nadir_noise_ratio_follows_the_ray_geometry():
     """Views straight down every 5 cm along a 1.7 m track at 1.1 m: the rays that see a plant under
     the track are near vertical and the across-blade noise is a tenth of the normal one. A
     turntable's ring of views at 25 deg elevation gives cos^2(25) / 2 / sin^2(25) = 2.3 instead
-    (the reason the ratio is applied to top-down sessions only). Unseen points keep 1."""
+    (the reason the ratio is applied to row sessions only); a row seen at 45 deg from both sides
+    lies between (the rays along the row add horizontal noise). Unseen points keep 1."""
     track = [_looking_at(np.array([x, 0.0, 1.1]), np.array([x, 0.0, 0.0])) for x in np.arange(-0.85, 0.851, 0.05)]
     r = nadir_noise_ratio(track, np.array([0.0, 0.0, 0.1]))
     assert 0.05 < r < 0.2
@@ -96,7 +97,10 @@ def test_nadir_noise_ratio_follows_the_ray_geometry():
     assert nadir_noise_ratio(track, np.array([5.0, 5.0, 0.0])) == 1.0
     pts = np.array([[0.0, 0.0, 0.05], [0.0, 0.0, 0.15]])
     assert row_plant_params(PlantParams(), pts, track).leaf.lateral_noise_ratio == pytest.approx(r)
-    assert row_plant_params(PlantParams(), pts, ring).leaf.lateral_noise_ratio == 1.0  # not a top-down view
+    sides = [_looking_at(np.array([x, y, 0.94]), np.array([x, 0.0, 0.0])) for x in np.arange(-0.85, 0.851, 0.05) for y in (0.94, -0.94)]
+    two = row_plant_params(PlantParams(), pts, sides, foot_xy=np.zeros(2))
+    assert r < two.leaf.lateral_noise_ratio < 1.0
+    assert two.canopy.projected == "outlines" and two.foot_xy is None  # oblique rays widen the silhouette
 
 
 def test_row_plants_under_a_top_down_camera_take_the_grid_projected_area():
