@@ -70,7 +70,7 @@ def reference(store: Path, params: ReconstructParams) -> tuple[o3d.geometry.Poin
     timer = _Timer()
     sess = open_session(store, turntable_step_deg=params.turntable_step_deg)
     angles = np.asarray(sess.angles_deg, float)
-    clouds, infos = _read_views(sess, list(range(len(sess))), params, timer)
+    clouds, infos, _ = _read_views(sess, list(range(len(sess))), params, timer)
     axis = estimate_axis_from_data(clouds, list(angles))
     poses0 = initial_poses(axis, angles)
     cropped = [select(c, crop_cylinder(_transformed(c, T), params.crop_radius_m, params.crop_z_m)) for c, T in zip(clouds, poses0, strict=True)]

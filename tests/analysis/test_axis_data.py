@@ -53,7 +53,7 @@ def sim_store(tmp_path_factory):
 def sim_views(sim_store):
     store = sim_store
     sess = open_session(store, turntable_step_deg=30.0)
-    clouds, _ = _read_views(sess, list(range(len(sess))), ReconstructParams(turntable_step_deg=30.0), _Timer())
+    clouds, _, _ = _read_views(sess, list(range(len(sess))), ReconstructParams(turntable_step_deg=30.0), _Timer())
     return clouds, [float(a) for a in sess.angles_deg], _true_axis(store)
 
 
