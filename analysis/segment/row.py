@@ -370,25 +370,28 @@ def nadir_noise_ratio(view_poses: list[np.ndarray] | np.ndarray, point: np.ndarr
 
 def row_plant_params(params: Any, points: np.ndarray, view_poses: list[np.ndarray] | np.ndarray | None,
                      foot_xy: np.ndarray | None = None) -> Any:
-    """A row plant's ``PlantParams`` (phenorig.analysis.traits.plant) from the session's: its organ
-    segmentation keeps the leaves that do not reach the stem (``OrganParams.detached_leaves``: the
-    split gave them to it); its widths take the across-blade noise of the views' rays
-    (:func:`nadir_noise_ratio`: 0.11 under the seedling row's top-down D435i, 0.39-0.42 under the
-    two-sided row's 45 deg Kinect v2, whose leaf widths it took from 9.2 to 6.0 % MAPE and total leaf
-    area from 9.3 to 4.6 %); and under top-down cameras (:func:`top_down_view`) its projected area
-    is seed 003's grid occupancy of the points (``CanopyParams.projected``: the vertical depth noise
-    leaves the silhouette alone; on the seedling row the leaf outlines read 20.1 % MAPE, bias
-    -12.5 %, the grid 12.8 %; oblique rays widen the silhouette: 26 % on the two-sided row, 5.3 %
-    from the outlines) and ``foot_xy``, the stem foot the split found (``RowPlant.stem_foot_xy``),
-    becomes the canopy model's point on the ground (``PlantParams.foot_xy``: the lowest stem is
-    hidden under the leaves)."""
-    out = replace(params, organs=replace(params.organs, detached_leaves=True))
+    """A row plant's ``PlantParams`` (phenorig.analysis.traits.plant) from the session's.
+
+    - Widths take the across-blade noise of the views' rays (:func:`nadir_noise_ratio`: 0.11 under
+      the seedling row's top-down D435i, 0.39-0.42 under the two-sided row's 45 deg Kinect v2, whose
+      leaf widths it took from 9.2 to 6.0 % MAPE and total leaf area from 9.3 to 4.6 %).
+    - Under top-down cameras (:func:`top_down_view`), or when the views are unknown, the organ
+      segmentation keeps the leaves that do not reach the stem (``OrganParams.detached_leaves``: the
+      split gave them to the plant; the canopy hides their bases). Seen from the side the stem is in
+      view and such a piece is a fragment: on the two-sided row keeping them counted 2 extra leaves
+      (leaf count 70 -> 80 % exact without, hull 12.0 -> 10.3 %).
+    - Under top-down cameras the projected area is seed 003's grid occupancy of the points
+      (``CanopyParams.projected``: the vertical depth noise leaves the silhouette alone; on the
+      seedling row the leaf outlines read 20.1 % MAPE, bias -12.5 %, the grid 12.8 %; oblique rays
+      widen the silhouette: 26 % on the two-sided row, 5.3 % from the outlines), and ``foot_xy``,
+      the stem foot the split found (``RowPlant.stem_foot_xy``), becomes the canopy model's point on
+      the ground (``PlantParams.foot_xy``: the lowest stem is hidden under the leaves)."""
     if view_poses is None or not len(view_poses):
-        return out
+        return replace(params, organs=replace(params.organs, detached_leaves=True))
     ratio = nadir_noise_ratio(view_poses, np.median(np.asarray(points, dtype=np.float64).reshape(-1, 3), axis=0))
-    out = replace(out, leaf=replace(out.leaf, lateral_noise_ratio=ratio))
+    out = replace(params, leaf=replace(params.leaf, lateral_noise_ratio=ratio))
     if top_down_view(view_poses):
-        out = replace(out, canopy=replace(out.canopy, projected="grid"))
+        out = replace(out, organs=replace(out.organs, detached_leaves=True), canopy=replace(out.canopy, projected="grid"))
         if foot_xy is not None:
             out = replace(out, foot_xy=(float(foot_xy[0]), float(foot_xy[1])))
     return out
