@@ -368,6 +368,10 @@ def nadir_noise_ratio(view_poses: list[np.ndarray] | np.ndarray, point: np.ndarr
     return float(0.5 * (D[0, 0] + D[1, 1]) / max(D[2, 2], 1e-12))
 
 
+#: the height's top under top-down cameras (row_plant_params)
+NADIR_TOP_QUANTILE = 0.999
+
+
 def row_plant_params(params: Any, points: np.ndarray, view_poses: list[np.ndarray] | np.ndarray | None,
                      foot_xy: np.ndarray | None = None) -> Any:
     """A row plant's ``PlantParams`` (phenorig.analysis.traits.plant) from the session's.
@@ -385,13 +389,19 @@ def row_plant_params(params: Any, points: np.ndarray, view_poses: list[np.ndarra
       seedling row the leaf outlines read 20.1 % MAPE, bias -12.5 %, the grid 12.8 %; oblique rays
       widen the silhouette: 26 % on the two-sided row, 5.3 % from the outlines), and ``foot_xy``,
       the stem foot the split found (``RowPlant.stem_foot_xy``), becomes the canopy model's point on
-      the ground (``PlantParams.foot_xy``: the lowest stem is hidden under the leaves)."""
+      the ground (``PlantParams.foot_xy``: the lowest stem is hidden under the leaves).
+    - Under top-down cameras the depth noise is vertical, so the highest point of a plant reads
+      high by the noise; the height takes the 99.9th percentile of the points' heights
+      (``HeightParams.top_quantile``; benchmark height MAPE 2.37 -> 1.25 % on the seedling row, 4.34 ->
+      2.94 % on the overlapping row; the two-sided 45 deg row's max is unbiased, 0.76 %, and a
+      quantile there reads low: 1.08 %)."""
     if view_poses is None or not len(view_poses):
         return replace(params, organs=replace(params.organs, detached_leaves=True))
     ratio = nadir_noise_ratio(view_poses, np.median(np.asarray(points, dtype=np.float64).reshape(-1, 3), axis=0))
     out = replace(params, leaf=replace(params.leaf, lateral_noise_ratio=ratio))
     if top_down_view(view_poses):
-        out = replace(out, organs=replace(out.organs, detached_leaves=True), canopy=replace(out.canopy, projected="grid"))
+        out = replace(out, organs=replace(out.organs, detached_leaves=True), canopy=replace(out.canopy, projected="grid"),
+                      height=replace(out.height, top_quantile=NADIR_TOP_QUANTILE))
         if foot_xy is not None:
             out = replace(out, foot_xy=(float(foot_xy[0]), float(foot_xy[1])))
     return out

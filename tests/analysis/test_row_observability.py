@@ -102,7 +102,9 @@ def test_nadir_noise_ratio_follows_the_ray_geometry():
     assert r < two.leaf.lateral_noise_ratio < 1.0
     assert two.canopy.projected == "outlines" and two.foot_xy is None  # oblique rays widen the silhouette
     assert not two.organs.detached_leaves  # the stem is in view: a piece off it is a fragment
-    assert row_plant_params(PlantParams(), pts, track).organs.detached_leaves
+    nadir = row_plant_params(PlantParams(), pts, track)
+    assert nadir.organs.detached_leaves and nadir.height.top_quantile == 0.999  # vertical noise lifts the highest point
+    assert two.height.top_quantile == 1.0
 
 
 def test_row_plants_under_a_top_down_camera_take_the_grid_projected_area():
