@@ -327,16 +327,27 @@ def _horizontal_planes(cloud: o3d.geometry.PointCloud, threshold: float, max_pla
     return out
 
 
-def _refit(plane: Plane, pts: np.ndarray, threshold: float) -> Plane:
+def _refit(plane: Plane, pts: np.ndarray, threshold: float, converge: bool = False) -> Plane:
     """Least-squares plane through the full-resolution inliers (RANSAC's plane is only as good as
-    its best 3-point sample)."""
-    inl = pts[np.abs(plane.signed_distance(pts)) < threshold]
-    if len(inl) < 3:
-        return plane
-    c = inl.mean(axis=0)
-    n = np.linalg.svd(inl - c, full_matrices=False)[2][2]
-    n = n if n @ plane.normal > 0 else -n
-    return Plane(float(n[0]), float(n[1]), float(n[2]), float(-n @ c))
+    its best 3-point sample). ``converge``: a band of 2.5 x ``threshold`` about the plane, repeated
+    on the new plane until it moves less than 0.1 mm (at most 20 times). One refit in the RANSAC
+    band keeps part of RANSAC's offset: rough ground's heights are flat-topped, and a band within
+    them has a mean wherever it sits. On the simulated seedling row the ground plane came out
+    1.6 mm apart for two point orders of the same merged cloud (RANSAC's draws differ)."""
+    band = 2.5 * threshold if converge else threshold
+    for _ in range(20 if converge else 1):
+        inl = pts[np.abs(plane.signed_distance(pts)) < band]
+        if len(inl) < 3:
+            return plane
+        c = inl.mean(axis=0)
+        n = np.linalg.svd(inl - c, full_matrices=False)[2][2]
+        n = n if n @ plane.normal > 0 else -n
+        new = Plane(float(n[0]), float(n[1]), float(n[2]), float(-n @ c))
+        moved = abs(new.signed_distance(c[None])[0] - plane.signed_distance(c[None])[0])
+        plane = new
+        if moved < 1e-4:
+            break
+    return plane
 
 
 def _lowest_surface_z(pts: np.ndarray, radius: float, bin_m: float = 0.002, frac: float = 0.25) -> float | None:
@@ -407,7 +418,7 @@ def _soil_plane(scene: o3d.geometry.PointCloud, params: ReconstructParams, turnt
         if not cands:
             msg = "no horizontal ground plane found; the ground must be in view (check the depth range / mount tilt)"
             raise RegistrationError(msg)
-        return _refit(max(cands, key=lambda c: len(c[1]))[0], pts, params.soil_threshold_m)
+        return _refit(max(cands, key=lambda c: len(c[1]))[0], pts, params.soil_threshold_m, converge=True)
     good = []
     for plane, inl in cands:
         centre = inl[:, :2].mean(axis=0)
@@ -667,8 +678,8 @@ def _platform(sess: Session, params: ReconstructParams, report: dict[str, Any], 
         msg = f"{sess.path}: only {len(used)} frames passed registration (need >= {params.min_views}); see the report"
         raise RegistrationError(msg)
     counts: dict[str, int] = {"views_points": int(sum(len(clouds[i].points) for i in used))}
-    merged = merge([clouds[i] for i in used], [poses[i] for i in used], params.output_voxel_m)
-    occluded = merge([hidden[i] for i in used], [poses[i] for i in used], params.output_voxel_m)
+    merged = merge([clouds[i] for i in used], [poses[i] for i in used], params.output_voxel_m, backend="numpy")
+    occluded = merge([hidden[i] for i in used], [poses[i] for i in used], params.output_voxel_m, backend="numpy")
     if not z_up:
         # first camera frame: level with up = against the mean viewing direction
         fwd = np.mean([p[:3, 2] for p in poses], axis=0)

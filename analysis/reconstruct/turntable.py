@@ -55,15 +55,30 @@ def angular_coverage_deg(angles_deg: np.ndarray) -> float:
     return float(360.0 - gaps.max() + np.median(gaps))
 
 
-def merge(clouds: list[o3d.geometry.PointCloud], poses: list[np.ndarray], voxel: float) -> o3d.geometry.PointCloud:
-    """Transform every view by its pose, concatenate and voxel down-sample."""
+def merge(clouds: list[o3d.geometry.PointCloud], poses: list[np.ndarray], voxel: float, backend: str = "open3d") -> o3d.geometry.PointCloud:
+    """Transform every view by its pose, concatenate and voxel down-sample. ``backend="numpy"``:
+    the same voxel means ~8x faster in another point order (``filters.voxel_means``; the moving
+    platforms' merges of tens of millions of points use it)."""
+    if backend not in ("open3d", "numpy"):
+        msg = f"merge backend {backend!r} is not one of open3d, numpy"
+        raise ValueError(msg)
     pts, cols = [], []
     for c, T in zip(clouds, poses, strict=True):
         p = np.asarray(c.points)
         pts.append(p @ T[:3, :3].T + T[:3, 3])
         if c.has_colors():
             cols.append(np.asarray(c.colors))
-    out = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.concatenate(pts) if pts else np.zeros((0, 3))))
-    if cols and len(cols) == len(pts):
-        out.colors = o3d.utility.Vector3dVector(np.concatenate(cols))
+    allp = np.concatenate(pts) if pts else np.zeros((0, 3))
+    allc = np.concatenate(cols) if cols and len(cols) == len(pts) else None
+    if backend == "numpy" and voxel > 0:
+        from phenorig.analysis.filters.voxel import voxel_means
+
+        vp, vc = voxel_means(allp, allc, voxel)
+        out = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(vp))
+        if vc is not None:
+            out.colors = o3d.utility.Vector3dVector(vc)
+        return out
+    out = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(allp))
+    if allc is not None:
+        out.colors = o3d.utility.Vector3dVector(allc)
     return out.voxel_down_sample(voxel) if voxel > 0 else out

@@ -51,6 +51,29 @@ def test_voxel_down_sample_averages_and_rejects_bad_size():
         F.voxel_down_sample(cloud(pts), 0.0)
 
 
+def test_voxel_means_are_open3d_voxel_centroids_in_another_order():
+    """The NumPy voxel grid (moving-platform merges) gives Open3D's voxel centroids and mean
+    colours exactly, on the same grid (half a voxel below the minimum), only sorted differently."""
+    from phenorig.analysis.filters.voxel import voxel_means
+    from phenorig.analysis.reconstruct.turntable import merge
+
+    rng = np.random.default_rng(4)
+    pts = rng.uniform([0, -0.1, 0], [0.3, 0.1, 0.05], (20000, 3))
+    pts = np.vstack([pts, pts[:5000] + 1e-4])  # some voxels with several points
+    cols = rng.uniform(0, 1, (len(pts), 3))
+    c = cloud(pts, cols)
+    ref = c.voxel_down_sample(0.002)
+    vp, vc = voxel_means(pts, cols, 0.002)
+    a, b = np.asarray(ref.points), vp
+    oa, ob = np.lexsort(a.T[::-1]), np.lexsort(b.T[::-1])
+    assert len(a) == len(b) and np.allclose(a[oa], b[ob], atol=1e-12)
+    assert np.allclose(np.asarray(ref.colors)[oa], vc[ob], atol=1e-12)
+    m = np.asarray(merge([c], [np.eye(4)], 0.002, backend="numpy").points)
+    assert np.allclose(m[np.lexsort(m.T[::-1])], a[oa], atol=1e-12)
+    with pytest.raises(ValueError, match="backend"):
+        merge([c], [np.eye(4)], 0.002, backend="pcl")
+
+
 def test_curvature_flat_vs_sphere():
     plane = grid_plane(30, 0.002)
     sphere = np.asarray(o3d.geometry.TriangleMesh.create_sphere(0.01, 30).vertices) + [0.2, 0.2, 0.0]

@@ -81,6 +81,21 @@ def test_platform_soil_is_still_the_largest_plane():
     assert abs(plane.d / plane.c) < 0.003
 
 
+def test_platform_ground_plane_does_not_depend_on_where_ransac_lands():
+    """Rough ground (uniform +-2 mm bumps + 1 mm noise: flat-topped heights): one refit in the
+    4 mm RANSAC band keeps a quarter of a start 2 mm off; the converged refit in a 2.5x band ends at the
+    ground's middle from either side."""
+    from phenorig.analysis.filters import Plane
+    from phenorig.analysis.reconstruct.pipeline import _refit
+
+    rng = np.random.default_rng(8)
+    ground = np.c_[rng.uniform(-1, 1, (200000, 2)), rng.uniform(-0.002, 0.002, 200000) + rng.normal(0, 0.001, 200000)]
+    once = [_refit(Plane(0.0, 0.0, 1.0, -dz), ground, 0.004) for dz in (0.002, -0.002)]
+    conv = [_refit(Plane(0.0, 0.0, 1.0, -dz), ground, 0.004, converge=True) for dz in (0.002, -0.002)]
+    assert abs(-once[0].d / once[0].c + once[1].d / once[1].c) > 0.0004  # one refit: 0.58 mm apart
+    assert abs(-conv[0].d / conv[0].c + conv[1].d / conv[1].c) < 0.0002 and abs(conv[0].d / conv[0].c) < 0.0002
+
+
 def test_rms_displacement_measures_the_points_not_the_centroid():
     rng = np.random.default_rng(0)
     pts = rng.normal(0, 0.03, (500, 3)) + [0.0, 0.0, 0.8]  # a seedling-sized cloud
