@@ -460,9 +460,7 @@ def _finish(
         q = np.asarray(occluded.transform(world2plant).points)
         q = q[q[:, 2] > params.soil_tolerance_m]
         n_occluded = counts["color_occluded"] = len(q)
-        cols = np.vstack([np.asarray(plant.colors), np.full((len(q), 3), OCCLUDED_COLOR)])
-        plant = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.vstack([np.asarray(plant.points), q])))
-        plant.colors = o3d.utility.Vector3dVector(cols)
+        plant = _to_cloud(np.vstack([np.asarray(plant.points), q]), np.vstack([np.asarray(plant.colors), np.full((len(q), 3), OCCLUDED_COLOR)]))
     counts["soil_pot_removed"] = len(plant.points)
     plant = statistical_outlier_removal(plant, params.sor_neighbors, params.sor_std_ratio)
     counts["statistical_outlier"] = len(plant.points)
@@ -473,19 +471,20 @@ def _finish(
         plant = remove_background(plant, params.background_tolerance_m, anchor=np.zeros(3), reattach_m=params.background_reattach_m,
                                   reattach_min_z=params.background_reattach_min_z_m)
         counts["background_removed"] = len(plant.points)
+    # the colour-occluded points left after the outlier filters
+    hidden = np.all(np.asarray(plant.colors) == OCCLUDED_COLOR, axis=1) if n_occluded else np.zeros(len(plant.points), dtype=bool)
     cf = params.color_filter if params.color_filter != "auto" else ("none" if turntable else "exg_otsu")
     if cf != "none" and plant.has_colors() and len(plant.points):
         # on rows the soil is rough: the height cut leaves clods, the colour filter removes them
-        hidden = np.all(np.asarray(plant.colors) == OCCLUDED_COLOR, axis=1)
         mask = {"table1": table1_color_mask, "g_minus_r": g_minus_r_mask, "exg_otsu": exg_otsu_mask}[cf](select(plant, ~hidden))
         full = np.zeros(len(hidden), dtype=bool)
         full[~hidden] = mask
-        if n_occluded:
+        if hidden.any():
             full |= _restore_occluded(np.asarray(plant.points), full, hidden, params, counts)
-        plant = apply_mask(plant, full)
+        plant, hidden = apply_mask(plant, full), hidden[full]
         counts["color_filter"] = len(plant.points)
-    if n_occluded:  # a kept colour-occluded point takes its nearest neighbour's colour
-        _recolour(plant, np.all(np.asarray(plant.colors) == OCCLUDED_COLOR, axis=1))
+    if hidden.any():  # a kept colour-occluded point takes its nearest neighbour's colour
+        _recolour(plant, hidden)
     report["color_filter"] = cf
     timer.mark("plant")
     soil = plane.transformed(world2plant)

@@ -73,11 +73,8 @@ def merge(clouds: list[o3d.geometry.PointCloud], poses: list[np.ndarray], voxel:
     if backend == "numpy" and voxel > 0:
         from phenorig.analysis.filters.voxel import voxel_means
 
-        vp, vc = voxel_means(allp, allc, voxel)
-        out = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(vp))
-        if vc is not None:
-            out.colors = o3d.utility.Vector3dVector(vc)
-        return out
+        allp, allc = voxel_means(allp, allc, voxel)
+        voxel = 0.0  # done
     out = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(allp))
     if allc is not None:
         out.colors = o3d.utility.Vector3dVector(allc)
