@@ -195,7 +195,10 @@ class DeprojectParams:
     Flying pixels (:func:`flying_pixels`): ``edge_jump_rel`` x depth is the jump to a 4-neighbour
     that makes a pixel a depth-edge pixel (None: no filter); in ``edge_mode`` "mixed" (default) an
     edge pixel is dropped only when its depth is more than ``flying_tolerance_rel`` x depth away from
-    both its nearest and its farthest 8-neighbour; "jump" drops every edge pixel (the old rule);
+    both its nearest and its farthest 8-neighbour (a mixed return jumps only part of the way to
+    either side: the reconstruction takes 2 % for time-of-flight cameras,
+    ``reconstruct.pipeline.EDGE_JUMP_REL``);
+    "jump" drops every edge pixel (the old rule);
     "snap" (time of flight, :func:`snap_mixed_pixels`) gives a mixed pixel whose ray hits the
     foreground (by the colour image, :func:`colour_foreground`; without colour: its depth lies in the
     front half of the jump) its foreground neighbours' depth and drops the others.

@@ -75,7 +75,7 @@ class ReconstructParams:
     stride: int | None = None  # None: auto_stride() from the depth camera's focal length
     stride_spacing_m: float = 0.0025  # auto stride: the coarsest pixel step whose spacing at 0.75 m stays below this
     depth_range_m: tuple[float, float] = (0.2, 1.6)
-    edge_jump_rel: float | None = 0.03
+    edge_jump_rel: float | str | None = "auto"  # deproject.DeprojectParams; "auto": EDGE_JUMP_REL by sensor_kind; None: no flying-pixel filter
     flying_tolerance_rel: float = 0.01  # deproject.flying_pixels: mixed returns only, thin structures kept
     # "auto": "snap" on time-of-flight cameras (Kinect v2: mixed margin pixels keep their ray,
     # deproject.snap_mixed_pixels), "mixed" otherwise; "jump": drop every depth-edge pixel (the old
@@ -134,6 +134,9 @@ class ReconstructParams:
             raise ValueError(msg)
         if self.color_occlusion not in ("auto", "neighbours", "drop", "keep"):
             msg = f"color_occlusion {self.color_occlusion!r} is not one of auto, neighbours, drop, keep"
+            raise ValueError(msg)
+        if isinstance(self.edge_jump_rel, str) and self.edge_jump_rel != "auto":
+            msg = f"edge_jump_rel {self.edge_jump_rel!r} is not a fraction of the depth, 'auto' or None"
             raise ValueError(msg)
         if self.edge_mode not in (*EDGE_MODES, "auto"):
             msg = f"edge_mode {self.edge_mode!r} is not one of auto, {', '.join(EDGE_MODES)}"
@@ -226,6 +229,16 @@ def effective_stride(params: ReconstructParams, sess: Session) -> int:
 #: recording of a plate edge (ReconstructParams.stereo_erode_px overrides it)
 STEREO_FATTENING_PX = {"stereo": 1, "tof": 0, "unknown": 0}
 
+#: the depth jump (fraction of the depth) that makes a pixel a depth-edge pixel whose depth the
+#: flying-pixel filter checks (deproject.flying_pixels). A time-of-flight pixel mixes the returns of
+#: both sides, and a mixed return jumps only part of the way to either: at 3 % (36 mm at 1.2 m) the
+#: Kinect v2's returns between a seedling's lowest leaf and the ground a few cm behind it stayed, and
+#: on the two-sided row they fused into a 68-point false leaf 16 mm off R301_6's first leaf (2 %:
+#: leaf count 80 -> 90 %, hull 12.3 -> 7.8 %, total leaf area 6.6 -> 4.7 % MAPE, the turntable
+#: Kinect v2 figures within 0.7 points). Stereo depth has no mixed returns; there 2 % only ate leaf
+#: margins (D435i maize total leaf area 2.94 -> 3.94 %, projected area 1.00 -> 1.64 %)
+EDGE_JUMP_REL = {"tof": 0.02, "stereo": 0.03, "unknown": 0.03}
+
 
 def sensor_kind(sess: Session) -> str:
     """"stereo" (RealSense D4xx), "tof" (Kinect v2 / Azure Kinect) or "unknown", from the stored
@@ -243,6 +256,7 @@ def deproject_params(params: ReconstructParams, sess: Session) -> DeprojectParam
     kind = sensor_kind(sess)
     mode = params.edge_mode if params.edge_mode != "auto" else ("snap" if kind == "tof" else "mixed")
     erode = params.stereo_erode_px if params.stereo_erode_px is not None else STEREO_FATTENING_PX[kind]
+    jump = EDGE_JUMP_REL[kind] if params.edge_jump_rel == "auto" else params.edge_jump_rel
     occl = params.color_occlusion
     if occl == "auto":
         # the band of ground a leaf edge paints is baseline x f x (1/z_leaf - 1/z_ground) wide: a
@@ -250,7 +264,7 @@ def deproject_params(params: ReconstructParams, sess: Session) -> DeprojectParam
         # below the colour lookup's own rounding, where the flagged points are mostly plant
         baseline = float(np.linalg.norm(sess.model.depth_to_color[:3, 3]))
         occl = "neighbours" if sess.angles_deg is None and baseline >= params.occlusion_baseline_m else "keep"
-    return DeprojectParams(depth_range_m=params.depth_range_m, stride=effective_stride(params, sess), edge_jump_rel=params.edge_jump_rel,
+    return DeprojectParams(depth_range_m=params.depth_range_m, stride=effective_stride(params, sess), edge_jump_rel=jump,
                            flying_tolerance_rel=params.flying_tolerance_rel, edge_mode=mode, stereo_erode_px=int(erode),
                            color_occluded={"neighbours": "flag"}.get(occl, occl))
 

@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -25,7 +26,7 @@ from phenorig.analysis.deproject import (
     snap_mixed_pixels,
     stereo_fattening,
 )
-from phenorig.analysis.reconstruct.pipeline import ReconstructParams, deproject_params, sensor_kind
+from phenorig.analysis.reconstruct.pipeline import EDGE_JUMP_REL, ReconstructParams, deproject_params, sensor_kind
 
 
 def _cam(w=80, h=60, scale=0.001):
@@ -60,6 +61,30 @@ def test_snap_keeps_front_half_mixed_pixels_at_the_foreground_depth():
     assert on_leaf(d_snap) == on_leaf(d_mixed) + 18 and d_snap.counts["edge_snapped"] == 18
     assert d_snap.counts["edge"] == d_mixed.counts["edge"] - 18
     assert not np.any(np.abs(d_snap.points[:, 2] - 0.85) < 1e-6)  # no point left between the surfaces
+
+
+def test_mixed_returns_of_a_small_jump_are_dropped_by_default():
+    """A seedling's lowest leaf 50 mm in front of the ground at 1.2 m: a mixed return on its margin
+    22 mm behind the leaf jumps 28 mm to the ground beside it, 2.3 % of its depth, and lies beyond the
+    1 % tolerance of both surfaces. The former 3 % jump threshold let such returns through; on the
+    two-sided row they fused into a false leaf 16 mm off R301_6's first leaf."""
+    depth = np.full((60, 80), 1250, np.uint16)
+    depth[20:40, 25:55] = 1200
+    depth[21:39, 54] = 1222  # the right margin: mixed
+    z = depth * 0.001
+    kinect = SimpleNamespace(info={"camera_info": {"model": "Microsoft Kinect v2"}}, camera="kinect_v2", model=_cam(), angles_deg=None)
+    params = replace(deproject_params(ReconstructParams(), kinect), depth_range_m=(0.5, 1.6), edge_mode="mixed")
+    assert params.edge_jump_rel == EDGE_JUMP_REL["tof"] == 0.02
+    assert flying_pixels(z, depth > 0, params.edge_jump_rel, params.flying_tolerance_rel)[21:39, 54].all()
+    assert not flying_pixels(z, depth > 0, 0.03, params.flying_tolerance_rel)[21:39, 54].any()
+    d = deproject(depth, _cam(), None, params)
+    assert not np.any(np.abs(d.points[:, 2] - 1.222) < 1e-6)  # no point left between the surfaces
+    assert np.sum(np.abs(d.points[:, 2] - 1.2) < 1e-9) == 20 * 30 - 18  # the leaf itself is whole
+    d435 = SimpleNamespace(info={"camera_info": {"model": "Intel RealSense D435I"}}, camera="d435i", model=_cam(), angles_deg=None)
+    assert deproject_params(ReconstructParams(), d435).edge_jump_rel == 0.03  # stereo depth has no mixed returns
+    assert deproject_params(ReconstructParams(edge_jump_rel=None), kinect).edge_jump_rel is None
+    with pytest.raises(ValueError, match="edge_jump_rel"):
+        ReconstructParams(edge_jump_rel="tof")
 
 
 def _fattened_leaf():
