@@ -21,8 +21,19 @@ from typing import Any
 import numpy as np
 
 from phenorig.analysis.errors import AnalysisError
-from phenorig.analysis.segment.row import RowParams, RowSplit, apply_unobservable, nadir_unobservable, row_plant_params, split_row, top_down_view
-from phenorig.analysis.traits.plant import PlantParams, PlantTraits, measure_plant
+from phenorig.analysis.segment.row import (
+    LeafEndParams,
+    RowParams,
+    RowPlant,
+    RowSplit,
+    apply_unobservable,
+    nadir_unobservable,
+    neighbour_leaf_ends,
+    row_plant_params,
+    split_row,
+    top_down_view,
+)
+from phenorig.analysis.traits.plant import PlantParams, PlantTraits, measure_plant, plant_organ_params
 from phenorig.analysis.traits.table import write_tables
 from phenorig.store import SessionReader
 from phenorig.store.errors import StoreError
@@ -35,6 +46,7 @@ class AnalyzeParams:
     reconstruct: Any = None  # phenorig.analysis.reconstruct.pipeline.ReconstructParams (None: its defaults)
     species: str | None = None  # None: from the store's config (sim spec) or metadata, else maize
     inter_row_m: float = 0.75  # row spacing for the leaf area index (seed 004 §2.2: 0.75 m)
+    leaf_ends: LeafEndParams | None = field(default_factory=LeafEndParams)  # rows: neighbours' leaf ends back to them; None: off
     preview: bool = True
 
 
@@ -160,7 +172,7 @@ def analyze_session(store_path: str | Path, out_dir: str | Path, params: Analyze
             write_tables(out, [], {"store": str(store_path), "status": res.status})
             return res
         res.problems.extend(split.problems)
-        plants = measure_row(points, split, rec.view_poses, params, species, res.session_id)
+        split, plants = measure_row(points, split, rec.view_poses, params, species, res.session_id)
         masks = [rp.mask for rp in split.plants]
     else:
         pid = str(metadata.get("plant_id", "")) or res.session_id[:8]
@@ -197,16 +209,18 @@ def analyze_session(store_path: str | Path, out_dir: str | Path, params: Analyze
 
 
 def measure_row(points: np.ndarray, split: RowSplit, view_poses: list[np.ndarray], params: AnalyzeParams = AnalyzeParams(),
-                species: dict[str, str] | None = None, session_id: str = "") -> list[PlantTraits]:
+                species: dict[str, str] | None = None, session_id: str = "") -> tuple[RowSplit, list[PlantTraits]]:
     """Measure each plant of a split row cloud (z up, ground z = 0) seen from ``view_poses``
     (cam2row): its share of the row's ground for the leaf area index, ``row_plant_params`` from the
     views, and, under top-down cameras only (``top_down_view``), the stem traits the canopy hid
-    reported as not observable (seed 003's nadir mount sees the lower stem of few plants)."""
+    reported as not observable (seed 003's nadir mount sees the lower stem of few plants). A leaf
+    the split cut off a neighbour's (``neighbour_leaf_ends``) goes back to that neighbour, and both
+    plants are measured again; returns the split with the plants' final masks, and the plants."""
     species = species or {"*": params.species or params.plant.species}
     nadir = top_down_view(view_poses)
     positions = [p.position_m for p in split.plants]
-    plants = []
-    for i, rp in enumerate(split.plants):
+
+    def measure(i: int, rp: RowPlant) -> tuple[PlantParams, PlantTraits]:
         spacing = _local_spacing(positions, i)
         pp = replace(params.plant, species=species.get(rp.plant_id, species["*"]), ground_area_m2=spacing * params.inter_row_m)
         pp = row_plant_params(pp, points[rp.mask], view_poses, rp.stem_foot_xy)
@@ -215,8 +229,29 @@ def measure_row(points: np.ndarray, split: RowSplit, view_poses: list[np.ndarray
             apply_unobservable(pt, nadir_unobservable(points[rp.mask], rp.foot_xy))
         pt.position_m = rp.position_m
         pt.provenance["position_m"] = {"method": split.method, "source": "seed 003 §2.3 (density clustering + bbox merge)" if split.method == "density_bbox" else "stem feet + geodesic assignment"}
-        plants.append(pt)
-    return plants
+        return pp, pt
+
+    done = [measure(i, rp) for i, rp in enumerate(split.plants)]
+    if params.leaf_ends is None or len(split.plants) < 2:
+        return split, [pt for _, pt in done]
+    labels = [pt.labels if pt.labels is not None else np.zeros(int(rp.mask.sum()), dtype=np.int64) for rp, (_, pt) in zip(split.plants, done, strict=True)]
+    ends = neighbour_leaf_ends(points, split, labels, [plant_organ_params(pp) for pp, _ in done], [pt.leaf_count for _, pt in done], params.leaf_ends)
+    if not ends:
+        return split, [pt for _, pt in done]
+    masks = [rp.mask.copy() for rp in split.plants]
+    notes: dict[int, list[dict[str, Any]]] = {}
+    for e in ends:
+        masks[e.source][e.indices] = False
+        masks[e.target][e.indices] = True
+        notes.setdefault(e.source, []).append({"leaf_end_to": split.plants[e.target].plant_id, "points": len(e.indices)})
+        notes.setdefault(e.target, []).append({"leaf_end_from": split.plants[e.source].plant_id, "points": len(e.indices)})
+    split = replace(split, plants=[replace(rp, mask=m) for rp, m in zip(split.plants, masks, strict=True)])
+    for i in notes:
+        done[i] = measure(i, split.plants[i])
+    plants = [pt for _, pt in done]
+    for i, moved in notes.items():
+        plants[i].provenance["row_split_leaf_ends"] = {"moved": moved, "method": "segment.row.neighbour_leaf_ends"}
+    return split, plants
 
 
 def _local_spacing(positions: list[float], i: int) -> float:

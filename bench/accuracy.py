@@ -215,9 +215,9 @@ def _row_from_cloud(case: dict[str, Any], ply: Path, sim_dir: Path, params: Any)
     pts = _read_ply_xyz(ply)
     prov = ply.parent / "traits.provenance.json"
     poses = json.loads(prov.read_text()).get("reconstruction", {}).get("view_poses_cam2plant") if prov.exists() else None
-    split = split_row(pts, ids)
+    split, plants = measure_row(pts, split_row(pts, ids), np.asarray(poses or [], float), AnalyzeParams(plant=params))
     out = []
-    for rp, p in zip(split.plants, measure_row(pts, split, np.asarray(poses or [], float), AnalyzeParams(plant=params)), strict=True):
+    for rp, p in zip(split.plants, plants, strict=True):
         tf = sim_dir / rp.plant_id / "truth.json"
         truth = json.loads(tf.read_text()) if tf.exists() else None
         axis = np.array([*p.segmentation.stem.centre_xy, 0.0]) if p.segmentation is not None else np.array([*rp.foot_xy, 0.0])

@@ -445,3 +445,91 @@ def apply_unobservable(traits: Any, reasons: dict[str, str]) -> None:
     traits.problems = kept + [f"{name}: {why}" for name, why in reasons.items()]
     if not str(traits.status).startswith("failed"):
         traits.status = "partial: " + "; ".join(traits.problems)
+
+
+@dataclass(frozen=True)
+class LeafEndParams:
+    """:func:`neighbour_leaf_ends`: a plant's leaf that touches another plant (``contact_points``
+    points within ``contact_m``, the split's graph radius) is tried with that plant's segmentation."""
+
+    contact_m: float = 0.0055
+    contact_points: int = 10
+    joined_fraction: float = 0.8  # of the piece's points labelled as the neighbour's leaf it touches
+    max_fraction: float = 0.5  # an end is the smaller part of the leaf the split cut: at most this x the neighbour's part
+
+
+@dataclass(frozen=True)
+class LeafEnd:
+    """A leaf of plant ``source`` (indices into the row cloud) that is the end of plant ``target``'s leaf."""
+
+    source: int
+    target: int
+    indices: np.ndarray
+
+
+def neighbour_leaf_ends(points: np.ndarray, split: RowSplit, labels: list[np.ndarray], organs: list[Any],
+                        leaf_counts: list[int], params: LeafEndParams = LeafEndParams()) -> list[LeafEnd]:
+    """The leaves that the split gave to the wrong plant: ends of a neighbour's leaf.
+
+    The split gives every point to the stem foot it is geodesically nearest to. A seedling's leaf
+    that arches over its neighbour with its tip on the neighbour's whorl is nearer to the
+    neighbour's foot, up the neighbour's stem, than to its own along the blade: the split cuts the
+    tip off and the neighbour's segmentation counts it as an extra leaf (two-sided seedling row:
+    R301_2's leaf 3 reaches 9 cm up R301_1's stem, against 11 cm along its own blade; R301_1 read
+    5 leaves for 4, its hull +37 %). Whose leaf a piece is, the leaves decide: a leaf of plant A
+    (``labels[i]``: organ labels over plant i's points, leaves >= 2) touching plant B is segmented
+    with B's points (``organs[j]``: B's ``OrganParams``, :func:`~phenorig.analysis.segment.organs.segment_organs`).
+    It is the end of B's leaf when it joins the leaf of B it touches: B's leaf count stays
+    ``leaf_counts[j]`` and ``joined_fraction`` of the piece carries that leaf's label. A leaf of A's
+    own that merely touches B's leaf stays with A: with B it keeps a tip of its own (a persistent
+    maximum, organs step 4) and B's count rises. A plant keeps at least one leaf."""
+    from scipy.spatial import cKDTree
+
+    from phenorig.analysis.errors import AnalysisError
+    from phenorig.analysis.segment.organs import segment_organs
+
+    pts = np.asarray(points, dtype=np.float64)
+    idx = [np.flatnonzero(rp.mask) for rp in split.plants]
+    trees = [cKDTree(pts[ix]) if len(ix) else None for ix in idx]
+    out: list[LeafEnd] = []
+    for a, ix in enumerate(idx):
+        leaves = [lab for lab in np.unique(labels[a]) if lab >= 2]
+        moved = 0
+        for lab in leaves:
+            if moved >= len(leaves) - 1:
+                break
+            piece = ix[labels[a] == lab]
+            lo, hi = pts[piece].min(axis=0) - params.contact_m, pts[piece].max(axis=0) + params.contact_m
+            for b, jx in enumerate(idx):
+                if b == a or trees[b] is None or not len(jx):
+                    continue
+                if np.any(pts[jx].max(axis=0) < lo) or np.any(pts[jx].min(axis=0) > hi):
+                    continue
+                d, near = trees[b].query(pts[piece], distance_upper_bound=params.contact_m)
+                touch = np.isfinite(d)
+                if touch.sum() < params.contact_points:
+                    continue
+                touched = labels[b][near[touch]]
+                touched = touched[touched >= 2]
+                if len(touched) < params.contact_points:
+                    continue  # it touches the neighbour's stem or soil, not a leaf
+                leaf_b = int(np.bincount(touched).argmax())
+                if len(piece) > params.max_fraction * np.sum(labels[b] == leaf_b):
+                    continue
+                with_piece = np.union1d(jx, piece)  # the row cloud's order, as the plant is measured
+                try:
+                    trial = segment_organs(pts[with_piece], organs[b])
+                except AnalysisError:
+                    continue
+                if trial.leaf_count != leaf_counts[b]:
+                    continue
+                own = trial.labels[np.searchsorted(with_piece, jx[labels[b] == leaf_b])]
+                own = own[own >= 2]
+                if not len(own):
+                    continue
+                joined = int(np.bincount(own).argmax())
+                if np.mean(trial.labels[np.searchsorted(with_piece, piece)] == joined) >= params.joined_fraction:
+                    out.append(LeafEnd(a, b, piece))
+                    moved += 1
+                    break
+    return out

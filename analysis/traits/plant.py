@@ -157,6 +157,15 @@ def _as_points(cloud: Any) -> np.ndarray:
     return np.asarray(cloud, dtype=np.float64).reshape(-1, 3)
 
 
+def plant_organ_params(params: PlantParams) -> OrganParams:
+    """The segmentation parameters :func:`measure_plant` uses: the organs' own, with the plant's
+    species and soil tolerance."""
+    o = params.organs
+    if o.species != params.species or o.soil_tolerance_m != params.soil_tolerance_m:
+        o = replace(o, species=params.species, soil_tolerance_m=params.soil_tolerance_m)
+    return o
+
+
 def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str = "", session_id: str = "") -> PlantTraits:
     """Segment ``cloud`` (numpy (N, 3) or an open3d PointCloud) into organs and measure every trait."""
     pts = _as_points(cloud)
@@ -170,9 +179,7 @@ def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str
         out.status = "failed: no points above the soil plane; the cloud holds no plant (check --up and --units)"
         out.labels = np.zeros(len(pts), dtype=np.int64)
         return out
-    organ_params = params.organs
-    if organ_params.species != params.species or organ_params.soil_tolerance_m != params.soil_tolerance_m:
-        organ_params = replace(organ_params, species=params.species, soil_tolerance_m=params.soil_tolerance_m)
+    organ_params = plant_organ_params(params)
     prov: dict[str, Any] = {}
     labels = np.zeros(len(pts), dtype=np.int64)
     finite = np.isfinite(pts).all(axis=1)
