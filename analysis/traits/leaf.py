@@ -380,6 +380,15 @@ def poisson_area(points: np.ndarray, params: LeafParams) -> float:
     return float(mesh.get_surface_area())
 
 
+def _on_stem_surface(xy: np.ndarray, stem_xy: np.ndarray, stem_radius_m: float, z: float) -> np.ndarray:
+    """The point of the stem surface at height ``z`` radially towards ``xy`` (+x when on the axis)."""
+    sxy = np.asarray(stem_xy, dtype=np.float64)
+    rel = np.asarray(xy, dtype=np.float64) - sxy
+    n = float(np.linalg.norm(rel))
+    u = rel / n if n > 1e-9 else np.array([1.0, 0.0])
+    return np.array([*(sxy + stem_radius_m * u), z])
+
+
 def extend_to_stem(mid: Midrib, stem_xy: np.ndarray, stem_radius_m: float, lookahead_m: float = 0.015) -> tuple[Midrib, float]:
     """Prolong the midrib backwards from its base to the stem surface.
 
@@ -403,7 +412,7 @@ def extend_to_stem(mid: Midrib, stem_xy: np.ndarray, stem_radius_m: float, looka
     disc = b * b - 4 * a * c
     if a < 1e-9 or disc < 0:
         lam = float(np.linalg.norm(rel0) - stem_radius_m)  # the direction misses the stem: go radially
-        new_base = np.array([*(stem_xy + rel0 / np.linalg.norm(rel0) * stem_radius_m), base[2]])
+        new_base = _on_stem_surface(base[:2], stem_xy, stem_radius_m, base[2])
     else:
         lam = float((-b - np.sqrt(disc)) / (2 * a))
         if lam <= 0 or lam > 0.08:
@@ -449,10 +458,7 @@ def extend_down_stem(mid: Midrib, stem_xy: np.ndarray, stem_radius_m: float, ins
     base = poly[0]
     if base[2] - insertion_z <= tolerance_m:  # on the node already (or the descent reached it)
         return (mid, 0.0) if low == 0 else (Midrib(poly, mid.length_m - cut, mid.method), -cut)
-    rel = base[:2] - np.asarray(stem_xy, dtype=np.float64)
-    n = float(np.linalg.norm(rel))
-    u = rel / n if n > 1e-9 else np.array([1.0, 0.0])
-    foot = np.array([*(np.asarray(stem_xy, dtype=np.float64) + stem_radius_m * u), insertion_z])
+    foot = _on_stem_surface(base[:2], stem_xy, stem_radius_m, insertion_z)
     ext = float(np.linalg.norm(base - foot))
     return Midrib(np.vstack([foot, poly]), mid.length_m - cut + ext, mid.method + "+sheath"), ext - cut
 
