@@ -476,13 +476,15 @@ def neighbour_leaf_ends(points: np.ndarray, split: RowSplit, labels: list[np.nda
     neighbour's foot, up the neighbour's stem, than to its own along the blade: the split cuts the
     tip off and the neighbour's segmentation counts it as an extra leaf (two-sided seedling row:
     R301_2's leaf 3 reaches 9 cm up R301_1's stem, against 11 cm along its own blade; R301_1 read
-    5 leaves for 4, its hull +37 %). Whose leaf a piece is, the leaves decide: a leaf of plant A
-    (``labels[i]``: organ labels over plant i's points, leaves >= 2) touching plant B is segmented
-    with B's points (``organs[j]``: B's ``OrganParams``, :func:`~phenorig.analysis.segment.organs.segment_organs`).
-    It is the end of B's leaf when it joins the leaf of B it touches: B's leaf count stays
-    ``leaf_counts[j]`` and ``joined_fraction`` of the piece carries that leaf's label. A leaf of A's
-    own that merely touches B's leaf stays with A: with B it keeps a tip of its own (a persistent
-    maximum, organs step 4) and B's count rises. A plant keeps at least one leaf."""
+    5 leaves for 4, its hull +37 %). Whose leaf a piece is, the leaves decide: a leaf of plant a
+    (``labels[a]``: organ labels over plant a's points, leaves >= 2) touching plant b is segmented
+    with b's points (``organs[b]``: b's ``OrganParams``, :func:`~phenorig.analysis.segment.organs.segment_organs`).
+    It is the end of b's leaf when it joins the leaf of b it touches: b's leaf count stays
+    ``leaf_counts[b]`` and ``joined_fraction`` of the piece carries that leaf's label. A leaf of a's
+    own that merely touches b's leaf stays with a: with b it keeps a tip of its own (a persistent
+    maximum, organs step 4) and b's count rises. Touching leaves can also fuse into one in the trial,
+    so an end must be at most ``max_fraction`` of the leaf it joins (without that, R301_2's whole
+    second leaf, 4694 points, went to R301_1). A plant keeps at least one leaf."""
     from scipy.spatial import cKDTree
 
     from phenorig.analysis.errors import AnalysisError
@@ -491,6 +493,7 @@ def neighbour_leaf_ends(points: np.ndarray, split: RowSplit, labels: list[np.nda
     pts = np.asarray(points, dtype=np.float64)
     idx = [np.flatnonzero(rp.mask) for rp in split.plants]
     trees = [cKDTree(pts[ix]) if len(ix) else None for ix in idx]
+    boxes = [(pts[ix].min(axis=0), pts[ix].max(axis=0)) if len(ix) else None for ix in idx]
     out: list[LeafEnd] = []
     for a, ix in enumerate(idx):
         leaves = [lab for lab in np.unique(labels[a]) if lab >= 2]
@@ -501,11 +504,10 @@ def neighbour_leaf_ends(points: np.ndarray, split: RowSplit, labels: list[np.nda
             piece = ix[labels[a] == lab]
             lo, hi = pts[piece].min(axis=0) - params.contact_m, pts[piece].max(axis=0) + params.contact_m
             for b, jx in enumerate(idx):
-                if b == a or trees[b] is None or not len(jx):
+                box, tree = boxes[b], trees[b]
+                if b == a or box is None or tree is None or np.any(box[1] < lo) or np.any(box[0] > hi):
                     continue
-                if np.any(pts[jx].max(axis=0) < lo) or np.any(pts[jx].min(axis=0) > hi):
-                    continue
-                d, near = trees[b].query(pts[piece], distance_upper_bound=params.contact_m)
+                d, near = tree.query(pts[piece], distance_upper_bound=params.contact_m)
                 touch = np.isfinite(d)
                 if touch.sum() < params.contact_points:
                     continue
