@@ -223,10 +223,11 @@ def measure_row(points: np.ndarray, split: RowSplit, view_poses: list[np.ndarray
     def measure(i: int, rp: RowPlant) -> tuple[PlantParams, PlantTraits]:
         spacing = _local_spacing(positions, i)
         pp = replace(params.plant, species=species.get(rp.plant_id, species["*"]), ground_area_m2=spacing * params.inter_row_m)
-        pp = row_plant_params(pp, points[rp.mask], view_poses, rp.stem_foot_xy)
-        pt = _measure(points[rp.mask], pp, rp.plant_id, session_id)
+        own = points[rp.mask]
+        pp = row_plant_params(pp, own, view_poses, rp.stem_foot_xy)
+        pt = _measure(own, pp, rp.plant_id, session_id)
         if nadir:
-            apply_unobservable(pt, nadir_unobservable(points[rp.mask], rp.foot_xy))
+            apply_unobservable(pt, nadir_unobservable(own, rp.foot_xy))
         pt.position_m = rp.position_m
         pt.provenance["position_m"] = {"method": split.method, "source": "seed 003 §2.3 (density clustering + bbox merge)" if split.method == "density_bbox" else "stem feet + geodesic assignment"}
         return pp, pt
