@@ -81,10 +81,12 @@ class PlantTraits:
     problems: list[str] = field(default_factory=list)
 
 
-def _canopy(out: PlantTraits, plant_pts: np.ndarray, stem_pts: np.ndarray, params: PlantParams, prov: dict[str, Any], attempt: Any) -> None:
+def _canopy(out: PlantTraits, plant_pts: np.ndarray, stem_pts: np.ndarray, params: PlantParams, prov: dict[str, Any], attempt: Any,
+            ring: tuple[float, str] = (float("nan"), "tracker rings")) -> None:
     """Canopy traits. With measured leaves they use the leaves' outlines (noise-free blade edges) plus
     the stem points — the primary values; the point-cloud variants of the seeds are kept in the
-    provenance as ``alternatives``. Without leaves the point-cloud variants are the values."""
+    provenance as ``alternatives``. Without leaves the point-cloud variants are the values.
+    ``ring``: (diameter, its source) the maize stem's rings are scaled to (:func:`stem_rings`)."""
     point_based = {
         "canopy_breadth_m": lambda p: canopy_breadth(p),
         "max_canopy_area_m2": lambda p: max_canopy_area(p),
@@ -104,9 +106,11 @@ def _canopy(out: PlantTraits, plant_pts: np.ndarray, stem_pts: np.ndarray, param
     smooth = params.canopy.hull_smooth_slices if params.species == "maize" and params.canopy.hull_smooth_slices > 1 else 0
     hull_outlines = [smooth_outline(o, smooth) for o in outlines] if smooth else outlines
     seg = out.segmentation
+    stem_model: dict[str, Any] = {"points": "stem points"}
     if seg is not None and params.species == "maize" and len(seg.stem.slabs) > 1:
         # the stem as its fitted rings (noise-free), like the leaves as their outlines
-        sl = stem_rings(seg.stem.slabs, out.stem_diameter_m)
+        sl = stem_rings(seg.stem.slabs, ring[0])
+        stem_model = {"points": "stem rings", "ring_diameter_m": round(float(ring[0]), 5) if np.isfinite(ring[0]) else None, "ring_diameter": ring[1]}
         ang = np.linspace(0, 2 * np.pi, 24, endpoint=False)
         rings = np.concatenate([np.c_[c[1] + c[3] * np.cos(ang), c[2] + c[3] * np.sin(ang), np.full(24, c[0])] for c in sl])
         model_pts = canopy_from_outlines(hull_outlines, rings)
@@ -121,7 +125,7 @@ def _canopy(out: PlantTraits, plant_pts: np.ndarray, stem_pts: np.ndarray, param
         if r is not None:
             setattr(out, name, r[0])
             prov[name] = {**r[1], "points": "leaf outlines + stem" + (" + stem foot" if params.foot_xy is not None else ""),
-                          "outline_smooth_slices": smooth, "alternatives": {"point_cloud": alt.get(name)}}
+                          "outline_smooth_slices": smooth, "stem": stem_model, "alternatives": {"point_cloud": alt.get(name)}}
     if params.canopy.projected == "grid":  # the point-based value above stands (CanopyParams.projected)
         return
     r = attempt("projected_area_m2", lambda: projected_area_outlines(outlines, stem_pts, params.canopy))
@@ -141,6 +145,19 @@ def stem_rings(slabs: np.ndarray, stem_diameter_m: float) -> np.ndarray:
     if np.isfinite(stem_diameter_m) and stem_diameter_m > 0 and med > 0:
         sl[:, 3] *= 0.5 * stem_diameter_m / med
     return sl
+
+
+def _apex_ring(stem_pts: np.ndarray, nodes: list[float], params: StemParams, leaf_pts: np.ndarray) -> tuple[float, str]:
+    """The stem rings' diameter for the canopy hull where ``stem_diameter_m`` is not observable
+    (its internode is the youngest, inside the sheath): the same fit taken there anyway
+    (``apex_internode="fit"``). Within the sheath's noise it is still about the stem's width; the
+    tracker's raw rings were about twice it and inflated the hulls of 3-leaf plants (two-sided row
+    R301_6 +14.1 -> +11.9 %, D435i turntable M108 +3.8 -> -0.4 %). The value goes to the hull's
+    provenance only; the trait stays NaN with its reason."""
+    try:
+        return stem_diameter(stem_pts, nodes, replace(params, apex_internode="fit"), leaf_points=leaf_pts)[0], "apex internode fit (hull only)"
+    except AnalysisError:
+        return float("nan"), "tracker rings"
 
 
 def _radius_at(seg: OrganSegmentation, leaf_index: int) -> float | None:
@@ -209,6 +226,7 @@ def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str
     out.height_sphere_m = attempt("height_sphere_m", lambda: height_sphere(plant_pts, params.height)) or out.height_sphere_m
     prov["height_sphere_m"] = {"method": "sphere", "source": "seed 000 §2.5.1 eq. 16"}
 
+    ring: tuple[float, str] = (float("nan"), "tracker rings")
     if seg is not None:
         stem_pts = pts[labels == LABEL_STEM]
         centre = seg.stem.centre_xy
@@ -232,6 +250,9 @@ def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str
             r = attempt("stem_diameter_m", lambda: stem_diameter(stem_pts, nodes, params.stem, leaf_points=pts[labels >= leaf_label(1)]))
             if r is not None:
                 out.stem_diameter_m, prov["stem_diameter_m"] = r[0], {**r[1], "nodes": node_source}
+                ring = (r[0], "stem_diameter_m")
+            elif params.stem.apex_internode == "unobservable":
+                ring = _apex_ring(stem_pts, nodes, params.stem, pts[labels >= leaf_label(1)])
             r = attempt("stem_height_m", lambda: stem_height(stem_pts, params.stem))
             if r is not None:
                 out.stem_height_m, prov["stem_height_m"] = r
@@ -252,7 +273,7 @@ def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str
                 prov["leaf_area_index"] = {"method": "total_leaf_area / ground_area", "ground_area_m2": params.ground_area_m2, "source": "seed 000 §5 (LAI definition)"}
         else:
             out.problems.append("no leaves found")
-    _canopy(out, plant_pts, pts[labels == LABEL_STEM] if seg is not None else np.empty((0, 3)), params, prov, attempt)
+    _canopy(out, plant_pts, pts[labels == LABEL_STEM] if seg is not None else np.empty((0, 3)), params, prov, attempt, ring)
     out.provenance = prov
     if out.problems:
         measured = np.isfinite(out.height_m)

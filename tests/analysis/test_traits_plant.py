@@ -170,3 +170,12 @@ def test_youngest_internode_diameter_is_not_observable_on_a_three_leaf_seedling(
     assert np.isfinite(pt.height_m) and np.isfinite(pt.stem_height_m) and np.isfinite(pt.total_leaf_area_m2)
     fitted = measure_plant(pts, replace(PlantParams(), stem=replace(PlantParams().stem, apex_internode="fit")))
     assert np.isfinite(fitted.stem_diameter_m) and fitted.status == "ok"
+    # the canopy hull still takes the fitted width for its stem rings, not the tracker's raw rings
+    # (about twice the stem's width); the trait itself stays NaN
+    stem_model = pt.provenance["convex_hull_volume_m3"]["stem"]
+    assert stem_model["ring_diameter"] == "apex internode fit (hull only)"
+    assert stem_model["ring_diameter_m"] == pytest.approx(fitted.stem_diameter_m, abs=1e-5)
+    assert pt.convex_hull_volume_m3 == pytest.approx(fitted.convex_hull_volume_m3, rel=1e-9)
+    assert fitted.provenance["convex_hull_volume_m3"]["stem"]["ring_diameter"] == "stem_diameter_m"
+    # with the tracker's rings this hull read +2.9 %
+    assert pt.convex_hull_volume_m3 == pytest.approx(compute_truth(m)["convex_hull_volume_m3"], rel=0.015)
