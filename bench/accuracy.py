@@ -35,9 +35,10 @@ Per trait: n, R^2, RMSE, MAPE, our MAPE beside the best seed figure and the issu
 count: exact-match rate. Leaves are matched to the truth leaves by tip position (Hungarian, in 3D
 after turning a reconstructed cloud's tips about the stem axis by the best angle), so a missed or
 split leaf does not shift every other leaf, and a leaf's own measurement never decides its pair. ``--json`` prints one JSON document instead.
+``--plots DIR`` writes the estimates against the truth as figures (:func:`write_plots`).
 
     .venv/bin/python bench/accuracy.py --mode mesh
-    .venv/bin/python bench/accuracy.py --mode stores --work /tmp/phenorig-acc --jobs 2
+    .venv/bin/python bench/accuracy.py --mode stores --work /tmp/phenorig-acc --jobs 2 --plots /tmp/phenorig-acc/plots
 """
 
 from __future__ import annotations
@@ -362,6 +363,95 @@ def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+PLOT_PLANT_TRAITS = ("height_m", "stem_diameter_m", "canopy_breadth_m", "convex_hull_volume_m3", "projected_area_m2", "total_leaf_area_m2")
+PLOT_LEAF_TRAITS = ("length_m", "max_width_m", "area_m2")
+
+
+def _group_of(row: dict[str, Any]) -> str:
+    c = row["case"]
+    return f"{c.get('group', c['rig'])}/{c['sensor']}/{c['species']}"
+
+
+def write_plots(results: list[dict[str, Any]], summary: dict[str, Any], out_dir: str | Path) -> list[Path]:
+    """Estimate against truth per trait, one colour per group, the 1:1 line and each group's MAPE in
+    the legend (``--plots DIR``): ``plant_traits.png``, ``leaf_traits.png``, ``leaf_count.png`` (found
+    minus true leaves per plant). A group's outliers show where a table's MAPE only says how much."""
+    from phenorig.analysis.figures import new_figure, save_figure
+    from phenorig.analysis.validate import display_unit
+
+    rows = [r for res in results for r in res["rows"] if "traits" in r]
+    groups = sorted({_group_of(r) for r in rows})
+    colours = dict(zip(groups, ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf"), strict=False))
+    out = Path(out_dir)
+
+    def panel(ax: Any, trait: str, pairs_by_group: dict[str, list[tuple[float, float]]]) -> None:
+        unit, k = display_unit(trait)
+        lo, hi = np.inf, -np.inf
+        for g in groups:
+            arr = np.array([(a, b) for a, b in pairs_by_group.get(g, []) if a is not None and b is not None and np.isfinite(a) and np.isfinite(b)], float)
+            if not len(arr):
+                continue
+            st = _stats([tuple(x) for x in arr])
+            ax.scatter(arr[:, 1] * k, arr[:, 0] * k, s=12, color=colours.get(g, "0.3"), edgecolor="white", linewidth=0.3,
+                       label=f"{g} (n {st['n']}, {st['mape_pct']:.1f} %)", zorder=3)
+            lo, hi = min(lo, float(arr.min()) * k), max(hi, float(arr.max()) * k)
+        if np.isfinite(lo) and lo > 0 and hi / lo > 20:  # volumes and areas span decades: log axes
+            from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+            lim = (lo / 1.3, hi * 1.3)
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            for axis in (ax.xaxis, ax.yaxis):  # plain numbers, not 2x10^1 on every minor tick
+                axis.set_major_formatter(ScalarFormatter())
+                axis.set_minor_formatter(NullFormatter())
+        elif np.isfinite(lo):
+            pad = 0.05 * (hi - lo or 1.0)
+            lim = (lo - pad, hi + pad)
+        if np.isfinite(lo):
+            ax.plot(lim, lim, "--", color="0.4", lw=1, zorder=2)
+            ax.set_xlim(*lim)
+            ax.set_ylim(*lim)
+        goal = GOALS.get(trait)
+        ax.set_title(f"{trait}" + (f"  (goal MAPE <= {goal[0]:g} %)" if goal else ""), fontsize=9)
+        ax.set_xlabel(f"truth ({unit})" if unit else "truth", fontsize=8)
+        ax.set_ylabel(f"estimate ({unit})" if unit else "estimate", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=5.5, frameon=False, loc="upper left")
+
+    files = []
+    fig, axes = new_figure((13.5, 8.4), nrows=2, ncols=3)
+    for ax, trait in zip(axes.ravel(), PLOT_PLANT_TRAITS, strict=True):
+        by: dict[str, list[tuple[float, float]]] = {}
+        for r in rows:
+            by.setdefault(_group_of(r), []).append(r["traits"][trait])
+        panel(ax, trait, by)
+    files.append(save_figure(fig, out / "plant_traits.png"))
+    fig, axes = new_figure((13.5, 4.4), nrows=1, ncols=3)
+    for ax, trait in zip(axes.ravel(), PLOT_LEAF_TRAITS, strict=True):
+        by = {}
+        for r in rows:
+            by.setdefault(_group_of(r), []).extend(lf[trait] for lf in r["leaves"])
+        panel(ax, trait, by)
+    files.append(save_figure(fig, out / "leaf_traits.png"))
+    fig, ax = new_figure((7.0, 0.5 + 0.45 * len(groups)))
+    for i, g in enumerate(groups):
+        d = np.array([r["leaf_count"][0] - r["leaf_count"][1] for r in rows if _group_of(r) == g])
+        vals, counts = np.unique(d, return_counts=True)
+        ax.scatter(vals, np.full(len(vals), i), s=30 + 25 * counts, color=colours.get(g, "0.3"), zorder=3)
+        for v, c in zip(vals, counts, strict=True):
+            ax.annotate(str(c), (v, i), fontsize=6, ha="center", va="center", color="white", zorder=4)
+        ax.annotate(f"{summary[g]['leaf_count']['exact_pct']:.0f} % exact", (1.02, i), xycoords=("axes fraction", "data"), fontsize=7, va="center")
+    ax.axvline(0, color="0.4", lw=1, ls="--")
+    ax.set_yticks(range(len(groups)))
+    ax.set_yticklabels(groups, fontsize=7)
+    ax.set_xlabel("leaves found - true leaves (plants per dot)", fontsize=8)
+    ax.set_title("leaf count (goal: exact on >= 95 % of plants)", fontsize=9)
+    ax.grid(alpha=0.3, axis="x")
+    files.append(save_figure(fig, out / "leaf_count.png"))
+    return files
+
+
 def _fmt(v: float | None, pct: bool = False) -> str:
     if v is None or not np.isfinite(v):
         return "-"
@@ -435,6 +525,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--per-plant", action="store_true", help="also print one diagnostics line per plant (leaf matches, stem diameter)")
+    ap.add_argument("--plots", default=None, metavar="DIR", help="write estimate-vs-truth figures (plant_traits.png, leaf_traits.png, leaf_count.png) into DIR")
     a = ap.parse_args(argv)
     plan = cases(a.maize, a.beets, a.row, tuple(a.sensors.split(",")), a.row_overlap, a.row_sides)
     noise = {kv.split("=")[0]: float(kv.split("=")[1]) for kv in a.noise_mm.split(",")}
@@ -466,6 +557,9 @@ def main(argv: list[str] | None = None) -> int:
         print_report(summary, meta)
         if a.per_plant:
             print_per_plant(results)
+    if a.plots:
+        for f in write_plots(results, summary, a.plots):
+            print(f"wrote {f}", file=sys.stderr)
     return 0
 
 

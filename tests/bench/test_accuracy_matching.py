@@ -42,3 +42,24 @@ def test_a_leaf_too_far_from_every_true_tip_is_left_unmatched() -> None:
     pairs = accuracy._match_leaves(found, truth[:5], np.array([0.5, 0.2, 0.0]), invariant=True)
     assert sorted(t["leaf_index"] for _, t in pairs) == [1, 2, 3, 4, 5]
     assert 5 not in [_index(found, f) for f, _ in pairs]
+
+
+def test_plots_show_each_group_against_the_truth(tmp_path: Path) -> None:
+    """``--plots``: the three figures are written from the rows the tables summarise, with a trait
+    that is NaN for some plants (a stem not observable) and a group without leaves."""
+    rng = np.random.default_rng(0)
+    rows = []
+    for g, (rig, sensor) in enumerate((("turntable", "d435i"), ("row", "kinect_v2"))):
+        for i in range(6):
+            truth = {k: float(0.01 + 0.1 * rng.random()) for k in accuracy.PLANT_TRAITS}
+            traits = {k: (v * (1 + 0.05 * rng.standard_normal()), v) for k, v in truth.items()}
+            if i % 3 == 0:
+                traits["stem_diameter_m"] = (float("nan"), truth["stem_diameter_m"])
+            leaves = [{k: (0.1 * (1 + 0.03 * j), 0.1) for k in accuracy.LEAF_TRAITS} for j in range(3)] if g == 0 else []
+            rows.append({"case": {"rig": rig, "sensor": sensor, "species": "maize", "seed": i}, "plant_id": f"P{g}{i}", "status": "ok",
+                         "traits": traits, "leaf_count": (3 + (i == 5), 3), "leaves": leaves})
+    results = [{"case": {}, "rows": rows}]
+    files = accuracy.write_plots(results, accuracy.summarise(results), tmp_path / "plots")
+    assert [f.name for f in files] == ["plant_traits.png", "leaf_traits.png", "leaf_count.png"]
+    for f in files:
+        assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f.stat().st_size > 10_000
