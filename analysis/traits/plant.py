@@ -251,7 +251,7 @@ def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str
             if r is not None:
                 out.stem_diameter_m, prov["stem_diameter_m"] = r[0], {**r[1], "nodes": node_source}
                 ring = (r[0], "stem_diameter_m")
-            elif params.stem.apex_internode == "unobservable":
+            elif prov.get("stem_diameter_m", {}).get("status") == "not_observable":
                 ring = _apex_ring(stem_pts, nodes, params.stem, pts[labels >= leaf_label(1)])
             r = attempt("stem_height_m", lambda: stem_height(stem_pts, params.stem))
             if r is not None:
