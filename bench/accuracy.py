@@ -338,12 +338,17 @@ def _angle_stats(pairs: list[tuple[float, float]]) -> dict[str, float]:
     return {"n": len(arr), "rmse": float(np.sqrt(np.mean(d**2))), "median_abs_deg": float(np.median(np.abs(d)))}
 
 
+def _group_of(row: dict[str, Any]) -> str:
+    """A row's benchmark group: ``rig-or-group/sensor/species``."""
+    c = row["case"]
+    return f"{c.get('group', c['rig'])}/{c['sensor']}/{c['species']}"
+
+
 def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
     rows = [r for res in results for r in res["rows"] if r.get("truth", True) is not None and "traits" in r]
     groups: dict[str, list[dict[str, Any]]] = {"all": rows}
     for r in rows:
-        c = r["case"]
-        groups.setdefault(f"{c.get('group', c['rig'])}/{c['sensor']}/{c['species']}", []).append(r)
+        groups.setdefault(_group_of(r), []).append(r)
     out: dict[str, Any] = {}
     for g, rs in groups.items():
         s: dict[str, Any] = {"plants": len(rs)}
@@ -365,11 +370,6 @@ def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
 
 PLOT_PLANT_TRAITS = ("height_m", "stem_diameter_m", "canopy_breadth_m", "convex_hull_volume_m3", "projected_area_m2", "total_leaf_area_m2")
 PLOT_LEAF_TRAITS = ("length_m", "max_width_m", "area_m2")
-
-
-def _group_of(row: dict[str, Any]) -> str:
-    c = row["case"]
-    return f"{c.get('group', c['rig'])}/{c['sensor']}/{c['species']}"
 
 
 def write_plots(results: list[dict[str, Any]], summary: dict[str, Any], out_dir: str | Path) -> list[Path]:
