@@ -139,12 +139,17 @@ def _framing_height(spec: Any, margin_m: float = 0.03, reach_m: float = 0.15) ->
     return float(top + margin_m - (rig.distance_m + reach_m) * np.tan(up))
 
 
+def _tag(case: dict[str, Any]) -> str:
+    """A case's directory name under ``WORK/sim`` and ``WORK/out``."""
+    return f"{case['rig']}_{case['sensor']}_{case['species']}_{case['seed']}"
+
+
 def _run_case_stores(case: dict[str, Any], work: str, views: int, resolution: tuple[int, int] | None = None) -> dict[str, Any]:
     from phenorig.analysis.session import AnalyzeParams, analyze_session
     from phenorig.sim.writers import write_session_store
 
     spec = _spec(case, views, resolution, frame=True)
-    tag = f"{case['rig']}_{case['sensor']}_{case['species']}_{case['seed']}"
+    tag = _tag(case)
     sim_dir = Path(work) / "sim" / tag
     t0 = time.perf_counter()
     if not (sim_dir / "manifest.json").exists():
@@ -184,7 +189,7 @@ def _read_ply_xyz(path: Path) -> np.ndarray:
 def _run_case_clouds(case: dict[str, Any], work: str, leaf_area: str | None, margin_mm: dict[str, float] | None = None) -> dict[str, Any]:
     from phenorig.analysis.traits.plant import PlantParams, measure_plant
 
-    tag = f"{case['rig']}_{case['sensor']}_{case['species']}_{case['seed']}"
+    tag = _tag(case)
     sim_dir = Path(work) / "sim" / tag
     params = replace(PlantParams(), species=case["species"])
     if leaf_area:
@@ -538,6 +543,11 @@ def main(argv: list[str] | None = None) -> int:
         elif a.mode == "clouds":
             if not a.work:
                 ap.error("--mode clouds needs --work DIR of an earlier --mode stores run")
+            missing = [t for t in (_tag(c) for c in plan) if not any((Path(a.work) / "out" / t).glob("*/organs.ply"))]
+            if missing:
+                ap.error(f"--mode clouds: no organs.ply under {a.work}/out/ for {', '.join(missing[:4])}"
+                         f"{' ...' if len(missing) > 4 else ''} ({len(missing)} of {len(plan)} cases); run --mode stores"
+                         " with the same --work and plant counts first")
             margin = {kv.split("=")[0]: float(kv.split("=")[1]) for kv in a.margin_offset_mm.split(",")} if a.margin_offset_mm else None
             futs = [pool.submit(_run_case_clouds, c, a.work, a.leaf_area, margin) for c in plan]
         else:

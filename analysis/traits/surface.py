@@ -9,9 +9,10 @@ implicit function; ours is built for what a fused RGB-D cloud of a leaf looks li
    sensor noise *normal* to the blade and merges the two or three slightly offset layers that the
    views of a fused cloud leave (a "thickened sheet") into one surface. Normals come from the fit
    and are oriented consistently over the leaf (:func:`orient_normals`, Hoppe's MST propagation).
-2. **Signed implicit function, open surface**: at each lattice point near the data,
-   ``f(x) = n(x) . (x - c(x))`` with ``c``, ``n`` the Gaussian-weighted centroid and mean oriented
-   normal of the nearest projected points (Hoppe et al. 1992 / implicit MLS). Its zero set is the
+2. **Signed implicit function, open surface**: at each lattice point near the data, the mean of
+   ``n(x) . (x - c(x))`` (``c``, ``n`` the Gaussian-weighted centroid and mean oriented normal of
+   the nearest projected points; Hoppe et al. 1992) and the weighted distance to those points'
+   tangent planes (implicit MLS), whose curvature biases cancel (:func:`_implicit`). Its zero set is the
    blade itself, a single open sheet; marching cubes (scikit-image, Lewiner) runs only on lattice
    points within ``band`` of the data (``mask=``), so the mesh has one side. The alternative — an
    iso-surface of the *unsigned* distance at level r — is closed and wraps the blade in a slab,
@@ -26,8 +27,15 @@ implicit function; ours is built for what a fused RGB-D cloud of a leaf looks li
    linearly inside the triangle, so the boundary is sub-voxel. The interior density is the
    largest median point density among the neighbouring coarse cells, so uneven view coverage
    does not move the edge, and holes smaller than the kernel (a missed view) are bridged.
+4. **Curved margins**: half density marks a *straight* margin exactly; on a margin curving with
+   curvature k the blurred step crosses one half k sigma^2 / 2 inside the true edge (sigma: the
+   kernel and the in-plane noise together). Integrated along a blade's outline, whose curvature
+   sums to 2 pi whatever its shape (Gauss-Bonnet), the area lost is pi sigma^2 per blade. sigma is
+   read off the data, from the slope of the density ratio across the margin (1 / (sigma sqrt(2 pi))
+   for a blurred step), and the loss added back (``curved_margin``): a 1.5 cm disc with 1 mm
+   noise reads -4.8 % without it, -1.3 % with it.
 
-Area = sum of the clipped triangles' areas, one side of the blade.
+Area = sum of the clipped triangles' areas (+ the curved-margin term), one side of the blade.
 """
 
 from __future__ import annotations
@@ -56,6 +64,7 @@ class MLSParams:
     reference_cell_m: float = 0.003  # coarse cells of the interior-density reference
     reference_sigma_m: float = 0.005  # smoothing of the interior density (normalised convolution)
     interior_ratio: float = 0.8  # points above this x the provisional reference count as interior
+    curved_margin: bool = True  # add back pi sigma^2 per blade, the half-density line's inset on curved margins
     max_points: int = 6000  # random subset (keeps the density unbiased, unlike a voxel grid)
     orient_k: int = 10  # neighbours of the normal-orientation graph
     lattice_k: int = 64  # projected points behind each lattice value f(x) (fewer: a wrinkled sheet, +3 % area)
@@ -68,6 +77,8 @@ class SurfaceMesh:
     triangles: np.ndarray  # (T, 3)
     keep: np.ndarray  # (T,) fraction of each triangle inside the density margin
     area_m2: float
+    margin_sigma_m: float = float("nan")  # blur of the margin read from the density ratio's slope
+    blades: int = 0  # pieces of the kept sheet larger than a disc of radius 2 margin_sigma_m
 
 
 def triangle_areas(v: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -249,32 +260,23 @@ def mls_mesh(points: np.ndarray, params: MLSParams = MLSParams()) -> SurfaceMesh
     occ = np.zeros(shape, dtype=bool)
     ijk = np.round((proj - lo) / g).astype(int)
     occ[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
-    rc = int(np.ceil(params.band_cells))
-    zz, yy, xx = np.mgrid[-rc : rc + 1, -rc : rc + 1, -rc : rc + 1]
-    ball = xx * xx + yy * yy + zz * zz <= params.band_cells**2
-    mask = ndimage.binary_dilation(occ, structure=ball)
+    mask = ndimage.distance_transform_edt(~occ) <= params.band_cells  # dilation by a ball, in cells
     cand = np.argwhere(mask)
     xyz = lo + cand * g
     tree = cKDTree(proj)
-    kq = min(params.lattice_k, len(proj))
-    d, idx = tree.query(xyz, k=kq)
-    w = np.exp(-((d / params.radius_m) ** 2)) + 1e-300
-    w /= w.sum(axis=1, keepdims=True)
-    c = np.einsum("nk,nkd->nd", w, proj[idx])
-    nv = np.einsum("nk,nkd->nd", w, normals[idx])
-    nv /= np.maximum(np.linalg.norm(nv, axis=1, keepdims=True), 1e-12)
-    f = np.einsum("nd,nd->n", xyz - c, nv)
+    f, _ = _implicit(xyz, proj, normals, tree, params)
     vol = np.full(shape, 1.0, dtype=np.float32)
     vol[cand[:, 0], cand[:, 1], cand[:, 2]] = f
+    # cubes whose 8 corners were all evaluated
+    core = mask[:-1, :-1, :-1].copy()
+    for dx in (0, 1):
+        for dy in (0, 1):
+            for dz in (0, 1):
+                core &= mask[dx : dx + shape[0] - 1, dy : dy + shape[1] - 1, dz : dz + shape[2] - 1]
     try:
-        # keep only cubes whose 8 corners were all evaluated (skimage reads the mask at a cube's far
-        # corner: a cube spanning lattice points i-1..i is marched when mask[i] is set)
+        # skimage reads the mask at a cube's far corner: a cube spanning lattice points i-1..i is
+        # marched when mask[i] is set
         mc_mask = np.zeros_like(mask)
-        core = mask[:-1, :-1, :-1].copy()
-        for dx in (0, 1):
-            for dy in (0, 1):
-                for dz in (0, 1):
-                    core &= mask[dx : dx + shape[0] - 1, dy : dy + shape[1] - 1, dz : dz + shape[2] - 1]
         mc_mask[1:, 1:, 1:] = core
         verts, faces, _, _ = marching_cubes(vol, level=0.0, spacing=(g, g, g), mask=mc_mask, allow_degenerate=False)
     except (ValueError, RuntimeError) as e:
@@ -298,7 +300,62 @@ def mls_mesh(points: np.ndarray, params: MLSParams = MLSParams()) -> SurfaceMesh
     ratio = np.where(ref_v > 0, rho_v / np.maximum(ref_v, 1e-300), 0.0) - params.edge_ratio
     keep = _clip_fraction(ratio[faces])
     area = float(np.sum(triangle_areas(verts, faces) * keep))
-    return SurfaceMesh(verts, faces, keep, area)
+    sigma, blades = _margin_blur(verts, faces, ratio, keep)
+    if params.curved_margin and np.isfinite(sigma):
+        area += np.pi * sigma**2 * blades
+    return SurfaceMesh(verts, faces, keep, area, sigma, blades)
+
+
+def _implicit(x: np.ndarray, proj: np.ndarray, normals: np.ndarray, tree: cKDTree, params: MLSParams) -> tuple[np.ndarray, np.ndarray]:
+    """The signed distance ``f(x)`` to the sheet of the projected points, and the sheet normal
+    ``n(x)`` there, from the ``lattice_k`` nearest (Gaussian weights; module doc, step 2).
+
+    Two estimates, biased oppositely on a curved sheet: the distance to the weighted centroid along
+    the mean normal (the centroid lies inside a bend by k <d^2> / 2: crests sink, troughs rise) and
+    the weighted mean distance to the neighbours' tangent planes (which pass outside a bend by the
+    same k <d^2> / 2). Their mean cancels the first-order term: on a sheet waving 4 mm over 40 mm
+    the interior area reads -1.2 % by the centroid alone, +1.0 % by the planes, -0.1 % by the mean."""
+    d, idx = tree.query(x, k=min(params.lattice_k, len(proj)), workers=-1)
+    w = np.exp(-((d / params.radius_m) ** 2)) + 1e-300
+    w /= w.sum(axis=1, keepdims=True)
+    c = np.einsum("nk,nkd->nd", w, proj[idx])
+    nsum = np.einsum("nk,nkd->nd", w, normals[idx])
+    nv = nsum / np.maximum(np.linalg.norm(nsum, axis=1, keepdims=True), 1e-12)
+    to_centroid = np.einsum("nd,nd->n", x - c, nv)
+    offsets = np.einsum("nd,nd->n", normals, proj)  # each tangent plane: n_i . y = n_i . p_i
+    to_planes = np.einsum("nd,nd->n", x, nsum) - np.einsum("nk,nk->n", w, offsets[idx])
+    return 0.5 * (to_centroid + to_planes), nv
+
+
+def _margin_blur(v: np.ndarray, t: np.ndarray, ratio: np.ndarray, keep: np.ndarray) -> tuple[float, int]:
+    """The margin's blur sigma and the number of blades in the kept sheet (module doc, step 4).
+
+    sigma: across a blurred straight margin the density ratio falls as a Gaussian step, slope
+    1 / (sigma sqrt(2 pi)) at the half-way line; we take the median slope of the linear
+    interpolation over the triangles the margin crosses. Blades: connected pieces of the triangles
+    mostly inside (keep >= 0.5) larger than a disc of radius 2 sigma (a speck of noise past the
+    margin is not a blade). Holes are not counted: the sheet's Euler characteristic on benchmark
+    beet leaves ran from -5 to 2 at a 2 mm lattice (-112 at 1 mm), from pinholes in the noisy
+    density, each of which would take pi sigma^2 off; an occluded patch loses its area anyway."""
+    cross = (keep > 0) & (keep < 1)
+    e = np.stack([v[t[cross, 1]] - v[t[cross, 0]], v[t[cross, 2]] - v[t[cross, 0]]], axis=1)  # (T, 2, 3)
+    r = ratio[t[cross]]
+    dr = np.stack([r[:, 1] - r[:, 0], r[:, 2] - r[:, 0]], axis=1)
+    gram = np.einsum("tid,tjd->tij", e, e)
+    ok = np.linalg.det(gram) > 1e-24
+    if ok.sum() < 8:
+        return float("nan"), 0
+    coef = np.linalg.solve(gram[ok], dr[ok][..., None])[..., 0]  # in-plane gradient = coef . edges
+    slope = float(np.median(np.linalg.norm(np.einsum("ti,tid->td", coef, e[ok]), axis=1)))
+    sigma = 1.0 / (np.sqrt(2 * np.pi) * max(slope, 1e-9))
+    inside = t[keep >= 0.5]
+    if len(inside) == 0:
+        return sigma, 0
+    n = len(v)
+    edges = np.concatenate([inside[:, [0, 1]], inside[:, [1, 2]]])
+    _, comp = connected_components(coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n)), directed=False)
+    piece_area = np.bincount(comp[inside[:, 0]], weights=triangle_areas(v, inside), minlength=comp.max() + 1)
+    return sigma, int((piece_area >= np.pi * (2 * sigma) ** 2).sum())
 
 
 def mls_area(points: np.ndarray, params: MLSParams = MLSParams()) -> float:
@@ -311,7 +368,7 @@ def provenance(params: MLSParams) -> dict:
     return {
         "method": "mls_marching_cubes",
         "source": "seed 002 §2.2.4 (MLS + marching cubes + Heron eq. 8)",
-        "surface": "open: zero set of the signed MLS distance, masked marching cubes (one side)",
+        "surface": "open: zero set of the signed MLS distance (mean of centroid and tangent-plane distances), masked marching cubes (one side)",
         "margin": "clipped where point density / interior density = edge_ratio",
         "radius_m": params.radius_m,
         "order": params.order,
@@ -319,6 +376,7 @@ def provenance(params: MLSParams) -> dict:
         "band_cells": params.band_cells,
         "kernel_m": params.kernel_m,
         "edge_ratio": params.edge_ratio,
+        "curved_margin": "+ pi sigma^2 per blade (Gauss-Bonnet; sigma from the density ratio's slope)" if params.curved_margin else "off",
         "reference_sigma_m": params.reference_sigma_m,
         "interior_ratio": params.interior_ratio,
         "max_points": params.max_points,

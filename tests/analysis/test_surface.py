@@ -31,6 +31,49 @@ def test_mls_disc_area_within_3_percent_at_sensor_noise() -> None:
         assert ((m.keep >= 0) & (m.keep <= 1)).all()
 
 
+def test_curved_margin_term_takes_out_the_small_blade_inset() -> None:
+    """Half density sits k sigma^2 / 2 inside a margin of curvature k: a 1.5 cm disc loses ~3 %.
+    The Gauss-Bonnet term pi sigma^2 puts it back, with sigma read from the data (kernel and
+    in-plane noise together), one term per blade."""
+    small = 0.015
+    off, on, sig = [], [], []
+    for seed in (11, 12, 13, 14):
+        rng = np.random.default_rng(seed)
+        r, t = small * np.sqrt(rng.random(2600)), rng.random(2600) * 2 * np.pi
+        p = np.c_[r * np.cos(t), r * np.sin(t), np.zeros_like(r)] + rng.normal(0, 0.001, (2600, 3))
+        off.append(mls_mesh(p, MLSParams(curved_margin=False)).area_m2)
+        m = mls_mesh(p)
+        on.append(m.area_m2)
+        sig.append(m.margin_sigma_m)
+        assert m.blades == 1
+    true = np.pi * small**2
+    assert np.mean(off) / true - 1 < -0.025
+    assert np.mean(on) == pytest.approx(true, rel=0.02)
+    assert np.mean(sig) == pytest.approx(np.hypot(MLSParams().kernel_m, 0.001), rel=0.1)
+    rng = np.random.default_rng(15)
+    r, t = np.sqrt(rng.uniform(0.015**2, R**2, 20000)), rng.random(20000) * 2 * np.pi
+    ring = mls_mesh(np.c_[r * np.cos(t), r * np.sin(t), np.zeros_like(r)] + rng.normal(0, 0.001, (20000, 3)))
+    assert ring.blades == 1
+    assert ring.area_m2 == pytest.approx(np.pi * (R**2 - 0.015**2), rel=0.02)
+
+
+def test_wavy_blade_keeps_its_waves() -> None:
+    """A sheet waving 4 mm over 40 mm (a beet blade's margin): the centroid distance alone flattens
+    the waves (-1.2 % of the interior area), the tangent planes alone exaggerate them (+1.0 %)."""
+    amp, lam, length, width = 0.004, 0.04, 0.10, 0.06
+    rng = np.random.default_rng(3)
+    x = rng.random(40000) * length
+    slope = np.sqrt(1 + (amp * 2 * np.pi / lam * np.cos(2 * np.pi * x / lam)) ** 2)
+    x = x[rng.random(len(x)) < slope / slope.max()][:15000]  # uniform per unit of surface
+    p = np.c_[x, rng.random(len(x)) * width, amp * np.sin(2 * np.pi * x / lam)]
+    m = mls_mesh(p)
+    c = m.vertices[m.triangles].mean(axis=1)
+    inner = (c[:, 0] > 0.01) & (c[:, 0] < length - 0.01) & (c[:, 1] > 0.01) & (c[:, 1] < width - 0.01)
+    xs = np.linspace(0.01, length - 0.01, 20001)
+    arc = np.trapezoid(np.sqrt(1 + (amp * 2 * np.pi / lam * np.cos(2 * np.pi * xs / lam)) ** 2), xs)
+    assert triangle_areas(m.vertices, m.triangles)[inner].sum() == pytest.approx(arc * (width - 0.02), rel=0.005)
+
+
 def test_mls_is_one_sided_on_a_thickened_two_layer_sheet() -> None:
     """Two views registered 1.5 mm apart leave two parallel layers: still one blade's area, not two."""
     a = disc(10000, 0.0005, seed=2)

@@ -7,6 +7,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 _spec = importlib.util.spec_from_file_location("bench_accuracy", Path(__file__).resolve().parents[2] / "bench" / "accuracy.py")
 accuracy = importlib.util.module_from_spec(_spec)
@@ -63,3 +64,13 @@ def test_plots_show_each_group_against_the_truth(tmp_path: Path) -> None:
     assert [f.name for f in files] == ["plant_traits.png", "leaf_traits.png", "leaf_count.png"]
     for f in files:
         assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f.stat().st_size > 10_000
+
+
+def test_clouds_mode_without_a_stores_run_names_the_missing_cases(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Clouds mode re-measures an earlier stores run's clouds; an empty --work is an error, not 0 plants."""
+    with pytest.raises(SystemExit) as e:
+        accuracy.main(["--mode", "clouds", "--work", str(tmp_path), "--maize", "1", "--beets", "0", "--row", "0",
+                       "--row-overlap", "0", "--row-sides", "0", "--jobs", "1"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "turntable_d435i_maize_100" in err and "run --mode stores" in err
