@@ -267,16 +267,15 @@ def mls_mesh(points: np.ndarray, params: MLSParams = MLSParams()) -> SurfaceMesh
     f, _ = _implicit(xyz, proj, normals, tree, params)
     vol = np.full(shape, 1.0, dtype=np.float32)
     vol[cand[:, 0], cand[:, 1], cand[:, 2]] = f
-    # cubes whose 8 corners were all evaluated
-    core = mask[:-1, :-1, :-1].copy()
-    for dx in (0, 1):
-        for dy in (0, 1):
-            for dz in (0, 1):
-                core &= mask[dx : dx + shape[0] - 1, dy : dy + shape[1] - 1, dz : dz + shape[2] - 1]
     try:
-        # skimage reads the mask at a cube's far corner: a cube spanning lattice points i-1..i is
-        # marched when mask[i] is set
+        # keep only cubes whose 8 corners were all evaluated (skimage reads the mask at a cube's far
+        # corner: a cube spanning lattice points i-1..i is marched when mask[i] is set)
         mc_mask = np.zeros_like(mask)
+        core = mask[:-1, :-1, :-1].copy()
+        for dx in (0, 1):
+            for dy in (0, 1):
+                for dz in (0, 1):
+                    core &= mask[dx : dx + shape[0] - 1, dy : dy + shape[1] - 1, dz : dz + shape[2] - 1]
         mc_mask[1:, 1:, 1:] = core
         verts, faces, _, _ = marching_cubes(vol, level=0.0, spacing=(g, g, g), mask=mc_mask, allow_degenerate=False)
     except (ValueError, RuntimeError) as e:
@@ -300,7 +299,7 @@ def mls_mesh(points: np.ndarray, params: MLSParams = MLSParams()) -> SurfaceMesh
     ratio = np.where(ref_v > 0, rho_v / np.maximum(ref_v, 1e-300), 0.0) - params.edge_ratio
     keep = _clip_fraction(ratio[faces])
     area = float(np.sum(triangle_areas(verts, faces) * keep))
-    sigma, blades = _margin_blur(verts, faces, ratio, keep)
+    sigma, blades = _margin_blur(verts, faces, ratio, keep, params)
     if params.curved_margin and np.isfinite(sigma):
         area += np.pi * sigma**2 * blades
     return SurfaceMesh(verts, faces, keep, area, sigma, blades)
@@ -327,14 +326,15 @@ def _implicit(x: np.ndarray, proj: np.ndarray, normals: np.ndarray, tree: cKDTre
     return 0.5 * (to_centroid + to_planes), nv
 
 
-def _margin_blur(v: np.ndarray, t: np.ndarray, ratio: np.ndarray, keep: np.ndarray) -> tuple[float, int]:
+def _margin_blur(v: np.ndarray, t: np.ndarray, ratio: np.ndarray, keep: np.ndarray, params: MLSParams) -> tuple[float, int]:
     """The margin's blur sigma and the number of blades in the kept sheet (module doc, step 4).
 
     sigma: across a blurred straight margin the density ratio falls as a Gaussian step, slope
     1 / (sigma sqrt(2 pi)) at the half-way line; we take the median slope of the linear
-    interpolation over the triangles the margin crosses. Blades: connected pieces of the triangles
-    mostly inside (keep >= 0.5) larger than a disc of radius 2 sigma (a speck of noise past the
-    margin is not a blade). Holes are not counted: the sheet's Euler characteristic on benchmark
+    interpolation over the triangles the margin crosses, held within [1, 3] x ``kernel_m`` (the
+    kernel alone blurs by ``kernel_m``; a nearly flat ratio must not add a huge term). Blades:
+    connected pieces of the triangles mostly inside (keep >= 0.5) larger than a disc of radius
+    2 sigma (a speck of noise past the margin is not a blade). Holes are not counted: the sheet's Euler characteristic on benchmark
     beet leaves ran from -5 to 2 at a 2 mm lattice (-112 at 1 mm), from pinholes in the noisy
     density, each of which would take pi sigma^2 off; an occluded patch loses its area anyway."""
     cross = (keep > 0) & (keep < 1)
@@ -347,7 +347,7 @@ def _margin_blur(v: np.ndarray, t: np.ndarray, ratio: np.ndarray, keep: np.ndarr
         return float("nan"), 0
     coef = np.linalg.solve(gram[ok], dr[ok][..., None])[..., 0]  # in-plane gradient = coef . edges
     slope = float(np.median(np.linalg.norm(np.einsum("ti,tid->td", coef, e[ok]), axis=1)))
-    sigma = 1.0 / (np.sqrt(2 * np.pi) * max(slope, 1e-9))
+    sigma = float(np.clip(1.0 / (np.sqrt(2 * np.pi) * max(slope, 1e-9)), params.kernel_m, 3 * params.kernel_m))
     inside = t[keep >= 0.5]
     if len(inside) == 0:
         return sigma, 0

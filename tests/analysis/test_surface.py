@@ -8,7 +8,7 @@ import pytest
 from phenorig.analysis.errors import TraitError
 from phenorig.analysis.traits.canopy import convex_hull_volume, projected_area_outlines, slab_discs
 from phenorig.analysis.traits.leaf import LeafParams, area_method, leaf_traits
-from phenorig.analysis.traits.surface import MLSParams, _clip_fraction, mls_area, mls_mesh, orient_normals, triangle_areas
+from phenorig.analysis.traits.surface import MLSParams, _clip_fraction, _margin_blur, mls_area, mls_mesh, orient_normals, triangle_areas
 
 R = 0.05
 DISC_AREA = np.pi * R**2
@@ -55,6 +55,22 @@ def test_curved_margin_term_takes_out_the_small_blade_inset() -> None:
     ring = mls_mesh(np.c_[r * np.cos(t), r * np.sin(t), np.zeros_like(r)] + rng.normal(0, 0.001, (20000, 3)))
     assert ring.blades == 1
     assert ring.area_m2 == pytest.approx(np.pi * (R**2 - 0.015**2), rel=0.02)
+
+
+def test_margin_blur_is_read_from_the_ratio_slope_and_bounded() -> None:
+    """A ratio falling linearly across a 4 x 4 cm sheet: sigma = 1 / (slope sqrt(2 pi)), within
+    [1, 3] kernels; one piece is one blade."""
+    n, h = 21, 0.002
+    gx, gy = np.meshgrid(np.arange(n) * h, np.arange(n) * h, indexing="ij")
+    v = np.c_[gx.ravel(), gy.ravel(), np.zeros(n * n)]
+    i = np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]
+    t = np.vstack([np.c_[i.ravel(), i.ravel() + n, i.ravel() + 1], np.c_[i.ravel() + 1, i.ravel() + n, i.ravel() + n + 1]])
+    p = MLSParams()
+    for sigma in (0.004, 0.05):
+        ratio = -(v[:, 0] - 0.021) / (sigma * np.sqrt(2 * np.pi))
+        s, blades = _margin_blur(v, t, ratio, _clip_fraction(ratio[t]), p)
+        assert s == pytest.approx(min(sigma, 3 * p.kernel_m), rel=1e-6)
+        assert blades == 1
 
 
 def test_wavy_blade_keeps_its_waves() -> None:
