@@ -758,6 +758,13 @@ def _labels_region_growing(v: np.ndarray, above: np.ndarray, stem: Stem, params:
     lab = np.full(len(v), LABEL_SCENE, dtype=np.int64)
     idx = np.flatnonzero(above)
     reg = region_growing(v[idx], params.region_growing)
+    if not (reg >= 0).any():
+        rg = params.region_growing
+        msg = (f"seed 002 region growing grew no region of {rg.min_region} points from {len(idx)} plant points: "
+               f"neighbouring normals differ by more than {rg.angle_deg} deg or curvature is above {rg.curvature} nearly "
+               "everywhere (the cloud is too noisy for it: at 1 mm of noise it seeds none, at 0.3 mm it works); "
+               "use OrganParams(method='stem_cylinder'), the default")
+        raise SegmentationError(msg)
     dist, r = _stem_frame(v[idx], stem)
     ring = (dist < r + params.surface_tolerance_m) & (v[idx, 2] <= stem.top_z)
     if params.species == "maize" and ring.any() and (reg[ring] >= 0).any():

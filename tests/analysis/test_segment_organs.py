@@ -64,6 +64,14 @@ def test_region_growing_method_runs_and_counts_leaves() -> None:
     assert seg.leaf_count >= 1
 
 
+def test_region_growing_on_a_noisy_cloud_says_why_it_found_nothing() -> None:
+    """At the fused cloud's 1 mm of noise seed 002's method grows no region: a typed error naming
+    the method and the default to use, not an empty plant whose every trait then fails."""
+    pts, _ = sample(plant("maize", 4, 2), 60_000, 0.001, 2)
+    with pytest.raises(SegmentationError, match="grew no region.*stem_cylinder"):
+        segment_organs(pts, OrganParams(method="region_growing"))
+
+
 @pytest.mark.parametrize("n", [0, 5])
 def test_tiny_cloud_is_a_typed_error(n: int) -> None:
     with pytest.raises(SegmentationError, match="points"):
