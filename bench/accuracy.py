@@ -396,7 +396,7 @@ def write_plots(results: list[dict[str, Any]], summary: dict[str, Any], out_dir:
             arr = np.array([(a, b) for a, b in pairs_by_group.get(g, []) if a is not None and b is not None and np.isfinite(a) and np.isfinite(b)], float)
             if not len(arr):
                 continue
-            st = _stats([tuple(x) for x in arr])
+            st = summary[g][trait]  # the tables' figures for this group, so the legend and the table agree
             ax.scatter(arr[:, 1] * k, arr[:, 0] * k, s=12, color=colours.get(g, "0.3"), edgecolor="white", linewidth=0.3,
                        label=f"{g} (n {st['n']}, {st['mape_pct']:.1f} %)", zorder=3)
             lo, hi = min(lo, float(arr.min()) * k), max(hi, float(arr.max()) * k)
