@@ -129,7 +129,8 @@ class OrganParams:
     neck_ratio: float = 0.4  # sugar beet: a leaf whose width profile narrows to this share of both sides holds a second leaf (_split_neck); 0: off
     neck_min_m: float = 0.015  # ... over at least this geodesic length (a petiole seen alone) ...
     neck_bin_m: float = 0.005  # ... profile bins along the geodesic distance from the crown zone
-    petiole_tube_m: float = 0.006  # ... the older leaf's petiole continues within this of the neck's line
+    petiole_tube_m: float = 0.006  # ... the older leaf's petiole continues within this of the neck's line (or of its strand)
+    petiole_strands: bool = True  # ... found first by its strand beside the young blade (_petiole_strand); False: by the neck alone
     neck_min_aspect: float = 0.33  # ... and the part split off is broad, a blade (width / length at least this), not a petiole's base
     split_blade_contact: float = 0.5  # sugar beet: a leaf off the petiole ring touching another along this share of its length is that leaf's other half (_join_split_blades); 0: off
     stub_max_aspect: float = 0.2  # sugar beet: a "leaf" thinner than this (width / length) is a petiole piece cut off its blade (_join_petiole_stubs); 0: off
@@ -366,7 +367,7 @@ def segment_organs(points: np.ndarray, params: OrganParams = OrganParams()) -> O
             "base_reach_m": params.base_reach_m,
             "base_fraction": params.base_fraction,
             "min_leaf_reach_m": params.min_leaf_reach_m,
-            **({"neck_ratio": params.neck_ratio, "neck_min_m": params.neck_min_m, "neck_min_aspect": params.neck_min_aspect,
+            **({"neck_ratio": params.neck_ratio, "neck_min_m": params.neck_min_m, "neck_min_aspect": params.neck_min_aspect, "petiole_tube_m": params.petiole_tube_m, "petiole_strands": params.petiole_strands,
                 "stub_max_aspect": params.stub_max_aspect, "split_blade_contact": params.split_blade_contact} if params.species == "sugar_beet" else {}),
             "region_growing_angle_deg": params.region_growing.angle_deg,
             "region_growing_curvature": params.region_growing.curvature,
@@ -719,11 +720,20 @@ def _split_neck(v: np.ndarray, idx: np.ndarray, stem: Stem, params: OrganParams)
     With a 2/5 phyllotaxis (divergence 144 deg) leaf n + 5 rises above leaf n's petiole, steeper
     and shorter; its blade rests on that petiole from the crown out, so the two touch along its
     whole length, leave the crown zone together and the young blade's tip is no geodesic maximum
-    (it runs on into the petiole): the tip persistence cannot see it. What does show is the width:
-    along the geodesic distance from the crown zone a beet leaf is a narrow petiole, then its blade;
-    the pair is wide (the young blade), narrow (the older petiole alone, at least ``neck_min_m``),
-    wide again (the older blade). The wide part before the neck is the young leaf, except the older
-    petiole's continuation through it (within ``petiole_tube_m`` of the line through the neck)."""
+    (it runs on into the petiole): the tip persistence cannot see it. Two things show instead,
+    along the geodesic distance from the crown zone (bins of ``neck_bin_m``):
+
+    - the strands: in cross-section the pair is two pieces, the blade's wide section and the
+      petiole's narrow one beside it, parted by a few mm where they do not touch
+      (:func:`_petiole_strand`). The older petiole is the curve through the narrow pieces'
+      centres; the young leaf is what lies off it (beyond ``petiole_tube_m``) up to where the
+      strands end, and on from there its tip (:func:`_young_tip`). This holds however long the
+      young blade is: on B204 leaf 13 (7.5 cm) reaches the blade of leaf 8, so the petiole is
+      never seen alone, and a straight line through a neck left a third of leaf 8's petiole in it;
+    - the neck, where no strands are found (the blade lies on the petiole along its length): the
+      pair is wide (the young blade), narrow (the older petiole alone, at least ``neck_min_m``),
+      wide again (the older blade). The wide part before the neck is the young leaf, except the
+      older petiole's continuation through it (within ``petiole_tube_m`` of the neck's line)."""
     p = v[idx]
     coarse, _, geo = _zone_geodesic(p, stem, params)
     q = coarse.points
@@ -732,24 +742,149 @@ def _split_neck(v: np.ndarray, idx: np.ndarray, stem: Stem, params: OrganParams)
         return [idx]
     b = np.full(len(q), -1, dtype=np.int64)
     b[ok] = (geo[ok] / params.neck_bin_m).astype(np.int64)
-    prof = np.convolve(np.bincount(b[ok]), np.ones(3) / 3, mode="same")
-    neck = _neck(prof, params.neck_ratio, int(np.ceil(params.neck_min_m / params.neck_bin_m)))
-    if neck is None:
-        return [idx]
-    in_neck = (b >= neck[0]) & (b <= neck[1])
-    before = ok & (b < neck[0])
-    c = q[in_neck].mean(axis=0)
-    axis = np.linalg.svd(q[in_neck] - c, full_matrices=False)[2][0]
-    rel = q - c
-    off = np.linalg.norm(rel - np.outer(rel @ axis, axis), axis=1)
-    young_q = before & (off > params.petiole_tube_m)
-    young = young_q[coarse.inverse]
+    bins = b[coarse.inverse]
+    strand = _petiole_strand(p, bins, params) if params.petiole_strands else None
+    if strand is not None:
+        track, last = strand
+        off = cKDTree(track).query(p)[0]
+        young = (bins >= 0) & (bins <= last) & (off > params.petiole_tube_m)
+        young |= _young_tip(p, bins, young & (bins == last), (off > params.petiole_tube_m) & (bins > last), params)
+    else:
+        prof = np.convolve(np.bincount(b[ok]), np.ones(3) / 3, mode="same")
+        neck = _neck(prof, params.neck_ratio, int(np.ceil(params.neck_min_m / params.neck_bin_m)))
+        if neck is None:
+            return [idx]
+        in_neck = (b >= neck[0]) & (b <= neck[1])
+        before = ok & (b < neck[0])
+        c = q[in_neck].mean(axis=0)
+        axis = np.linalg.svd(q[in_neck] - c, full_matrices=False)[2][0]
+        rel = q - c
+        off_q = np.linalg.norm(rel - np.outer(rel @ axis, axis), axis=1)
+        young = (before & (off_q > params.petiole_tube_m))[coarse.inverse]
     if not _leaf_sized(p[young], params) or not _leaf_sized(p[~young], params):
         return [idx]
     # a blade, not the wider base of a tapering petiole (a tube several times longer than thick)
     if _aspect(p[young]) < params.neck_min_aspect:
         return [idx]
     return [idx[~young], idx[young]]
+
+
+def _bin_pieces(p: np.ndarray, mask: np.ndarray, params: OrganParams) -> list[np.ndarray]:
+    """The Euclidean pieces (``cluster_radius_m``) of ``p[mask]`` with at least ``min_petiole_points``."""
+    comp = radius_components(p, params.cluster_radius_m, mask)
+    ids, counts = np.unique(comp[mask], return_counts=True)
+    return [np.flatnonzero(comp == i) for i in ids[counts >= params.min_petiole_points]]
+
+
+def _petiole_strand(p: np.ndarray, bins: np.ndarray, params: OrganParams) -> tuple[np.ndarray, int] | None:
+    """The older petiole beside a young blade (:func:`_split_neck`), followed bin by bin.
+
+    A strand bin's points (geodesic bin ``k`` of ``bins``) fall into a largest piece, the blade's
+    section (:func:`_bin_pieces`), and narrow pieces beside it that together lie within a
+    ``2 petiole_tube_m`` ball: the petiole's section. Their centres make a run while each lies
+    within ``neck_bin_m + petiole_tube_m`` per bin of the one before, bridging up to 2 bins where
+    the two touch (one piece). The run must start within ``2 neck_min_m`` of the crown zone (the
+    young blade lies on the petiole from the crown out; the two halves of a cupped blade part
+    only far out, B203 leaf 2 at 10 cm) and span at least ``neck_min_m``.
+
+    From the run's clearest bin (blade largest against the petiole) the petiole is then followed
+    both ways (:func:`_follow_strand`): near the crown the young leaf's own petiole is the narrower
+    piece (B204 leaf 13), and where the two touch, or the young tip meets the older blade, there
+    is one piece only. Returns the course sampled every mm, carried on to the crown zone and
+    beyond its end by ``2 neck_min_m`` along its end directions (for a distance query), and the
+    last bin where the petiole was a piece of its own; or None."""
+    run_min = int(np.ceil(params.neck_min_m / params.neck_bin_m))
+    step = params.neck_bin_m + params.petiole_tube_m
+    pieces = {k: _bin_pieces(p, bins == k, params) for k in range(1, int(bins.max()) + 1 if len(bins) else 0)}
+    centres: dict[int, np.ndarray] = {}
+    clarity: dict[int, float] = {}
+    for k, ps in pieces.items():  # bin 0 is the source band: one piece
+        if len(ps) < 2:
+            continue
+        ps = sorted(ps, key=len)
+        narrow = np.concatenate(ps[:-1])
+        c = p[narrow].mean(axis=0)
+        if np.linalg.norm(p[narrow] - c, axis=1).max() <= 2 * params.petiole_tube_m:
+            centres[k], clarity[k] = c, len(ps[-1]) / len(narrow)
+    runs: list[list[int]] = []
+    for k in sorted(centres):
+        if runs and k - runs[-1][-1] <= 3 and np.linalg.norm(centres[k] - centres[runs[-1][-1]]) <= step * (k - runs[-1][-1]):
+            runs[-1].append(k)
+        else:
+            runs.append([k])
+    runs = [r for r in runs if r[0] <= 2 * run_min and r[-1] - r[0] + 1 >= run_min]
+    if not runs:
+        return None
+    run = max(runs, key=lambda r: r[-1] - r[0])
+    anchor = max(run, key=lambda k: clarity[k])
+    back = _follow_strand(p, bins, pieces, centres[anchor], anchor, -1, params)
+    ahead = _follow_strand(p, bins, pieces, centres[anchor], anchor, +1, params)
+    course = np.array([c for _, c, _ in back[::-1]] + [centres[anchor]] + [c for _, c, _ in ahead])
+    last = max([anchor] + [k for k, _, own in ahead if own])
+
+    def ray(start: np.ndarray, towards: np.ndarray, length: float) -> np.ndarray:
+        d = start - towards
+        return start + np.outer(np.arange(0.0, length, 0.001), d / max(float(np.linalg.norm(d)), 1e-9))
+
+    first = back[-1][0] if back else anchor
+    lead = ray(course[0], course[min(run_min, len(course) - 1)], (first + 1) * params.neck_bin_m)
+    trail = ray(course[-1], course[max(0, len(course) - 1 - run_min)], 2 * params.neck_min_m)
+    seg = [np.linspace(a, b, max(2, int(np.linalg.norm(b - a) / 0.001) + 1)) for a, b in zip(course[:-1], course[1:])]
+    return np.vstack([lead, *seg, trail]), last
+
+
+def _follow_strand(p: np.ndarray, bins: np.ndarray, pieces: dict[int, list[np.ndarray]], start: np.ndarray, k0: int, way: int, params: OrganParams) -> list[tuple[int, np.ndarray, bool]]:
+    """Follow the petiole's centre from bin ``k0`` (centre ``start``) bin by bin in direction
+    ``way`` (:func:`_petiole_strand`): where its last two centres point, the nearest narrow piece
+    (within a ``2 petiole_tube_m`` ball) within ``neck_bin_m + petiole_tube_m``; where there is none
+    (the two touch: one piece), the mean of the bin's points within ``petiole_tube_m``. Stops at
+    bin 1, at a bin without such points, or after ``2 neck_min_m`` of bins without a piece of its
+    own. Returns (bin, centre, a piece of its own) per bin followed."""
+    out: list[tuple[int, np.ndarray, bool]] = []
+    prev = [start]
+    merged, max_merged = 0, 2 * int(np.ceil(params.neck_min_m / params.neck_bin_m))
+    k = k0 + way
+    while 1 <= k <= max(pieces, default=0) and merged < max_merged:
+        guess = 2 * prev[-1] - prev[-2] if len(prev) > 1 else prev[-1]
+        best, own = None, False
+        for ix in pieces.get(k, []):
+            c = p[ix].mean(axis=0)
+            if np.linalg.norm(p[ix] - c, axis=1).max() <= 2 * params.petiole_tube_m and np.linalg.norm(c - guess) <= params.neck_bin_m + params.petiole_tube_m:
+                if best is None or np.linalg.norm(c - guess) < np.linalg.norm(best - guess):
+                    best, own = c, len(pieces[k]) > 1
+        if best is None:
+            near = (bins == k) & (np.linalg.norm(p - guess, axis=1) <= params.petiole_tube_m)
+            if near.sum() < params.min_petiole_points:
+                break
+            best = p[near].mean(axis=0)
+        merged = 0 if own else merged + 1
+        out.append((k, best, own))
+        prev.append(best)
+        k += way
+    return out
+
+
+def _young_tip(p: np.ndarray, bins: np.ndarray, edge: np.ndarray, free: np.ndarray, params: OrganParams) -> np.ndarray:
+    """The young blade's tip beyond the strands' end (:func:`_split_neck`), where it touches the
+    older blade's base: from the young blade's section in the last strand bin (``edge``), bin by
+    bin, the pieces of the points off the petiole (``free``) that touch the section before, while
+    they narrow (a tip does; the older blade widens from its base). Up to ``2 neck_min_m`` on."""
+    tip = np.zeros(len(p), dtype=bool)
+    prev = np.flatnonzero(edge)
+    if not len(prev):
+        return tip
+    k0 = int(bins[prev[0]])
+    for k in range(k0 + 1, k0 + 1 + 2 * int(np.ceil(params.neck_min_m / params.neck_bin_m))):
+        tree = cKDTree(p[prev])
+        touching = [s for s in _bin_pieces(p, free & (bins == k), params) if np.isfinite(tree.query(p[s], distance_upper_bound=params.cluster_radius_m)[0]).any()]
+        if not touching:
+            break
+        section = np.concatenate(touching)
+        if len(section) >= len(prev):
+            break
+        tip[section] = True
+        prev = section
+    return tip
 
 
 def _labels_region_growing(v: np.ndarray, above: np.ndarray, stem: Stem, params: OrganParams) -> np.ndarray:

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from phenorig.analysis.errors import SegmentationError
-from phenorig.analysis.segment.organs import LABEL_STEM, OrganParams, segment_organs
+from phenorig.analysis.segment.organs import LABEL_STEM, OrganParams, _petiole_strand, segment_organs
 from phenorig.analysis.segment.region_growing import RegionGrowingParams, region_growing
-from phenorig.sim.plants import build_plant
+from phenorig.sim.plants import build_plant, plant_rng
 from phenorig.sim.spec import PlantSpec
 
 
@@ -117,7 +117,8 @@ def test_sugar_beet_blade_on_an_unresolved_petiole_stays_a_leaf() -> None:
 def test_sugar_beet_young_leaf_on_an_older_petiole_is_split_off(seed: int) -> None:
     # 2/5 phyllotaxis: the youngest leaves rise above the petioles of leaves five older and their
     # blades rest on them; the pair leaves the crown zone together and the young tip is no geodesic
-    # maximum, so only the neck of the width profile (_split_neck) separates them
+    # maximum, so only _split_neck (the petiole's strand beside the blade, or the neck of the pair's
+    # width profile) separates them
     model = plant("sugar_beet", 10, seed)
     pts, truth = model.sample_surface(150_000, 0.0015, np.random.default_rng(seed))
     seg = segment_organs(pts, OrganParams(species="sugar_beet"))
@@ -127,6 +128,54 @@ def test_sugar_beet_young_leaf_on_an_older_petiole_is_split_off(seed: int) -> No
     # every true leaf is (mostly) one found leaf of its own
     owners = [np.bincount(seg.labels[truth == k + 1]).argmax() for k in range(1, 11)]
     assert len(set(owners)) == 10 and min(owners) >= 2
+
+
+def test_sugar_beet_young_blade_reaching_the_older_blade_is_split_off_by_the_petiole_strand() -> None:
+    # the accuracy benchmark's B204: leaf 13 (7.5 cm) rests on leaf 8's petiole from the crown out
+    # to leaf 8's blade, so the pair's width never narrows to a neck and the neck split leaves them
+    # one leaf; in cross-section they are two pieces, the blade's and the petiole's, along the way
+    model = build_plant(PlantSpec(id="B204_0", species="sugar_beet", leaves=14), plant_rng(204, 0))
+    pts, truth = model.sample_surface(150_000, 0.0015, np.random.default_rng(0))
+    seg = segment_organs(pts, OrganParams(species="sugar_beet"))
+    neck_only = segment_organs(pts, OrganParams(species="sugar_beet", petiole_strands=False))
+    assert neck_only.leaf_count == 13
+    assert seg.leaf_count == 14
+    young, older = (np.bincount(seg.labels[truth == k + 1]).argmax() for k in (13, 8))
+    assert young != older and min(young, older) >= 2
+    assert np.mean(seg.labels[truth == 14] == young) > 0.8
+    # beyond the crown zone (where the petioles are recovered inward) the young leaf holds next to
+    # nothing of the petiole it rested on
+    axis = np.median(pts[truth == LABEL_STEM][:, :2], axis=0)
+    out = np.hypot(*(pts[:, :2] - axis).T) > OrganParams().crown_clear_m
+    stray = np.sum((seg.labels == young) & (truth == 9) & out)
+    assert stray < 0.05 * np.sum((seg.labels == young) & (truth == 14) & out)
+
+
+def _strand_pair(blade_from_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """A 3 mm petiole along x from the crown zone (x = 0) and, 8 mm above it, a 3 cm wide blade
+    from ``blade_from_m`` to 8 cm beyond; bins of 5 mm along x stand in for the geodesic ones."""
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0.0, 0.16, 6000)
+    a = rng.uniform(0.0, 2 * np.pi, 6000)
+    tube = np.c_[x, 0.003 * np.cos(a), 0.003 * np.sin(a)]
+    xb = rng.uniform(blade_from_m, blade_from_m + 0.08, 12000)
+    blade = np.c_[xb, rng.uniform(-0.015, 0.015, 12000), np.full(12000, 0.008)]
+    p = np.vstack([tube, blade])
+    return p, (p[:, 0] / 0.005).astype(np.int64)
+
+
+def test_petiole_strand_starts_at_the_crown() -> None:
+    # a young blade lies on the older petiole from the crown out: the strand runs from there
+    p, bins = _strand_pair(0.0)
+    strand = _petiole_strand(p, bins, OrganParams(species="sugar_beet"))
+    assert strand is not None
+    track, last = strand
+    assert last >= 15  # the blade ends at 8 cm: bin 16
+    assert np.abs(track[:, 1:]).max() < 0.003  # the course is the petiole's axis, not the blade's
+    # the same two pieces beginning 10 cm out are a blade parting in two far from the crown (D435i
+    # B203 leaf 2, a cupped blade), not a young leaf resting on a petiole
+    p, bins = _strand_pair(0.1)
+    assert _petiole_strand(p, bins, OrganParams(species="sugar_beet")) is None
 
 
 def test_sugar_beet_blade_parted_along_its_midrib_stays_one_leaf() -> None:
