@@ -151,15 +151,16 @@ def test_sugar_beet_young_blade_reaching_the_older_blade_is_split_off_by_the_pet
     assert stray < 0.05 * np.sum((seg.labels == young) & (truth == 14) & out)
 
 
-def _strand_pair(blade_from_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """A 3 mm petiole along x from the crown zone (x = 0) and, 8 mm above it, a 3 cm wide blade
-    from ``blade_from_m`` to 8 cm beyond; bins of 5 mm along x stand in for the geodesic ones."""
+def _strand_pair(blade_from_m: float, blade_width_m: float = 0.03) -> tuple[np.ndarray, np.ndarray]:
+    """A 3 mm petiole along x from the crown zone (x = 0) and, 8 mm above it, a blade
+    ``blade_width_m`` wide from ``blade_from_m`` to 8 cm beyond (4 mm wide: a second petiole);
+    bins of 5 mm along x stand in for the geodesic ones."""
     rng = np.random.default_rng(0)
     x = rng.uniform(0.0, 0.16, 6000)
     a = rng.uniform(0.0, 2 * np.pi, 6000)
     tube = np.c_[x, 0.003 * np.cos(a), 0.003 * np.sin(a)]
     xb = rng.uniform(blade_from_m, blade_from_m + 0.08, 12000)
-    blade = np.c_[xb, rng.uniform(-0.015, 0.015, 12000), np.full(12000, 0.008)]
+    blade = np.c_[xb, rng.uniform(-blade_width_m / 2, blade_width_m / 2, 12000), np.full(12000, 0.008)]
     p = np.vstack([tube, blade])
     return p, (p[:, 0] / 0.005).astype(np.int64)
 
@@ -176,6 +177,22 @@ def test_petiole_strand_starts_at_the_crown() -> None:
     # B203 leaf 2, a cupped blade), not a young leaf resting on a petiole
     p, bins = _strand_pair(0.1)
     assert _petiole_strand(p, bins, OrganParams(species="sugar_beet")) is None
+    # two petioles side by side: no blade beside either
+    p, bins = _strand_pair(0.0, blade_width_m=0.004)
+    assert _petiole_strand(p, bins, OrganParams(species="sugar_beet")) is None
+
+
+@pytest.mark.parametrize("seed", [1, 14])
+def test_sugar_beet_strand_split_leaves_every_leaf_whole(seed: int) -> None:
+    # 14-leaf simulator rosettes where the neck split leaves a young leaf on its older petiole (13
+    # leaves) and a strand split without its checks cut a curled young blade along itself (15)
+    model = plant("sugar_beet", 14, seed)
+    pts, truth = model.sample_surface(150_000, 0.0015, np.random.default_rng(seed))
+    seg = segment_organs(pts, OrganParams(species="sugar_beet"))
+    assert segment_organs(pts, OrganParams(species="sugar_beet", petiole_strands=False)).leaf_count == 13
+    assert seg.leaf_count == 14
+    owners = [np.bincount(seg.labels[truth == k + 1]).argmax() for k in range(1, 15)]
+    assert len(set(owners)) == 14 and min(owners) >= 2
 
 
 def test_sugar_beet_blade_parted_along_its_midrib_stays_one_leaf() -> None:
