@@ -368,7 +368,8 @@ def segment_organs(points: np.ndarray, params: OrganParams = OrganParams()) -> O
             "base_reach_m": params.base_reach_m,
             "base_fraction": params.base_fraction,
             "min_leaf_reach_m": params.min_leaf_reach_m,
-            **({"neck_ratio": params.neck_ratio, "neck_min_m": params.neck_min_m, "neck_min_aspect": params.neck_min_aspect, "petiole_tube_m": params.petiole_tube_m, "petiole_strands": params.petiole_strands,
+            **({"neck_ratio": params.neck_ratio, "neck_min_m": params.neck_min_m, "neck_min_aspect": params.neck_min_aspect,
+                "petiole_tube_m": params.petiole_tube_m, "petiole_strands": params.petiole_strands, "strand_young_max": params.strand_young_max,
                 "stub_max_aspect": params.stub_max_aspect, "split_blade_contact": params.split_blade_contact} if params.species == "sugar_beet" else {}),
             "region_growing_angle_deg": params.region_growing.angle_deg,
             "region_growing_curvature": params.region_growing.curvature,
@@ -850,7 +851,6 @@ def _petiole_strand(p: np.ndarray, bins: np.ndarray, params: OrganParams) -> tup
     if not chains:
         return None
     anchor, centre, _, _ = max(max(chains, key=lambda ch: ch[-1][0] - ch[0][0]), key=lambda e: e[2])
-    _ch = max(chains, key=lambda ch: ch[-1][0] - ch[0][0]); import sys as _s; _m = _s.modules[__name__]; _sz = np.array([1.0 / e[2] for e in _ch])
     back = _follow_strand(p, bins, pieces, centre, anchor, -1, params)
     ahead = _follow_strand(p, bins, pieces, centre, anchor, +1, params)
     course = np.array([c for _, c, _ in back[::-1]] + [centre] + [c for _, c, _ in ahead])
