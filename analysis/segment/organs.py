@@ -485,9 +485,7 @@ def _petiole_components(v: np.ndarray, rest: np.ndarray, dist: np.ndarray, param
     the crown on its own. Petiole pieces in that ring anchor one leaf each; every other point goes to
     the petiole it is geodesically nearest to over the plant surface."""
     ring = rest & (dist < params.crown_clear_m + params.petiole_ring_m)
-    comp_ring = radius_components(v, params.cluster_radius_m, ring)
-    anchors = [np.flatnonzero(comp_ring == c) for c in np.unique(comp_ring[comp_ring >= 0])]
-    anchors = [a for a in anchors if len(a) >= params.min_petiole_points]
+    anchors = _pieces(v, ring, params)
     out = np.full(len(v), -1, dtype=np.int64)
     if not anchors:
         return radius_components(v, params.cluster_radius_m, rest)
@@ -800,8 +798,9 @@ def _section_centre(q: np.ndarray, params: OrganParams) -> np.ndarray | None:
     return c if float(np.linalg.norm(q - c, axis=1).max()) <= 2 * params.petiole_tube_m else None
 
 
-def _bin_pieces(p: np.ndarray, mask: np.ndarray, params: OrganParams) -> list[np.ndarray]:
-    """The Euclidean pieces (``cluster_radius_m``) of ``p[mask]`` with at least ``min_petiole_points``."""
+def _pieces(p: np.ndarray, mask: np.ndarray, params: OrganParams) -> list[np.ndarray]:
+    """The Euclidean pieces (``cluster_radius_m``) of ``p[mask]`` with at least ``min_petiole_points``
+    (petiole sections: in the ring outside the crown, in a geodesic bin)."""
     comp = radius_components(p, params.cluster_radius_m, mask)
     ids, counts = np.unique(comp[mask], return_counts=True)
     return [np.flatnonzero(comp == i) for i in ids[counts >= params.min_petiole_points]]
@@ -829,14 +828,15 @@ def _petiole_strand(p: np.ndarray, bins: np.ndarray, params: OrganParams) -> tup
     the petiole was a piece of its own; or None."""
     run_min = _neck_bins(params)
     step = params.neck_bin_m + params.petiole_tube_m
-    pieces = {k: _bin_pieces(p, bins == k, params) for k in range(1, int(bins.max()) + 1 if len(bins) else 0)}
+    pieces = {k: _pieces(p, bins == k, params) for k in range(1, int(bins.max()) + 1 if len(bins) else 0)}
+    narrow = {k: [_section_centre(p[ix], params) for ix in ps] for k, ps in pieces.items()}  # None: wide
     # chains of narrow pieces through bins of two or more pieces (bin 0, the source band, is one)
     chains: list[list[tuple[int, np.ndarray, float, bool]]] = []  # (bin, centre, widest piece / this piece, a blade beside)
     for k, ps in pieces.items():
         if len(ps) < 2:
             continue
         widest = max(map(len, ps))
-        centres = [_section_centre(p[ix], params) for ix in ps]
+        centres = narrow[k]
         blade = any(c is None for c in centres)
         for ix, c in zip(ps, centres):
             if c is None:
@@ -851,8 +851,8 @@ def _petiole_strand(p: np.ndarray, bins: np.ndarray, params: OrganParams) -> tup
     if not chains:
         return None
     anchor, centre, _, _ = max(max(chains, key=lambda ch: ch[-1][0] - ch[0][0]), key=lambda e: e[2])
-    back = _follow_strand(p, bins, pieces, centre, anchor, -1, params)
-    ahead = _follow_strand(p, bins, pieces, centre, anchor, +1, params)
+    back = _follow_strand(p, bins, narrow, centre, anchor, -1, params)
+    ahead = _follow_strand(p, bins, narrow, centre, anchor, +1, params)
     course = np.array([c for _, c, _ in back[::-1]] + [centre] + [c for _, c, _ in ahead])
     last = max([anchor] + [k for k, _, own in ahead if own])
 
@@ -867,10 +867,12 @@ def _petiole_strand(p: np.ndarray, bins: np.ndarray, params: OrganParams) -> tup
     return np.vstack([lead, *seg, trail]), last
 
 
-def _follow_strand(p: np.ndarray, bins: np.ndarray, pieces: dict[int, list[np.ndarray]], start: np.ndarray, k0: int, way: int, params: OrganParams) -> list[tuple[int, np.ndarray, bool]]:
+def _follow_strand(p: np.ndarray, bins: np.ndarray, narrow: dict[int, list[np.ndarray | None]], start: np.ndarray, k0: int, way: int,
+                   params: OrganParams) -> list[tuple[int, np.ndarray, bool]]:
     """Follow the petiole's centre from bin ``k0`` (centre ``start``) bin by bin in direction
-    ``way`` (:func:`_petiole_strand`): where its last two centres point, the nearest narrow piece
-    (within a ``2 petiole_tube_m`` ball) within ``neck_bin_m + petiole_tube_m``; where there is none
+    ``way`` (:func:`_petiole_strand`; ``narrow``: per bin, each piece's centre or None when it is
+    wide): where its last two centres point, the nearest narrow piece within
+    ``neck_bin_m + petiole_tube_m``; where there is none
     (the two touch: one piece), the mean of the bin's points within ``petiole_tube_m``. Stops at
     bin 1, at a bin without such points, or after ``2 neck_min_m`` of bins without a piece of its
     own. Returns (bin, centre, a piece of its own) per bin followed."""
@@ -878,14 +880,13 @@ def _follow_strand(p: np.ndarray, bins: np.ndarray, pieces: dict[int, list[np.nd
     prev = [start]
     merged, max_merged = 0, 2 * _neck_bins(params)
     k = k0 + way
-    while 1 <= k <= max(pieces, default=0) and merged < max_merged:
+    while 1 <= k <= max(narrow, default=0) and merged < max_merged:
         guess = 2 * prev[-1] - prev[-2] if len(prev) > 1 else prev[-1]
         best, own = None, False
-        for ix in pieces.get(k, []):
-            c = _section_centre(p[ix], params)
+        for c in narrow.get(k, []):
             if c is not None and np.linalg.norm(c - guess) <= params.neck_bin_m + params.petiole_tube_m:
                 if best is None or np.linalg.norm(c - guess) < np.linalg.norm(best - guess):
-                    best, own = c, len(pieces[k]) > 1
+                    best, own = c, len(narrow[k]) > 1
         if best is None:
             near = (bins == k) & (np.linalg.norm(p - guess, axis=1) <= params.petiole_tube_m)
             if near.sum() < params.min_petiole_points:
@@ -910,7 +911,7 @@ def _young_tip(p: np.ndarray, bins: np.ndarray, edge: np.ndarray, free: np.ndarr
     k0 = int(bins[prev[0]])
     for k in range(k0 + 1, k0 + 1 + 2 * _neck_bins(params)):
         tree = cKDTree(p[prev])
-        touching = [s for s in _bin_pieces(p, free & (bins == k), params) if np.isfinite(tree.query(p[s], distance_upper_bound=params.cluster_radius_m)[0]).any()]
+        touching = [s for s in _pieces(p, free & (bins == k), params) if np.isfinite(tree.query(p[s], distance_upper_bound=params.cluster_radius_m)[0]).any()]
         if not touching:
             break
         section = np.concatenate(touching)

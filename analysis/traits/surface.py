@@ -264,7 +264,7 @@ def mls_mesh(points: np.ndarray, params: MLSParams = MLSParams()) -> SurfaceMesh
     cand = np.argwhere(mask)
     xyz = lo + cand * g
     tree = cKDTree(proj)
-    f, _ = _implicit(xyz, proj, normals, tree, params)
+    f = _implicit(xyz, proj, normals, tree, params)
     vol = np.full(shape, 1.0, dtype=np.float32)
     vol[cand[:, 0], cand[:, 1], cand[:, 2]] = f
     try:
@@ -305,9 +305,9 @@ def mls_mesh(points: np.ndarray, params: MLSParams = MLSParams()) -> SurfaceMesh
     return SurfaceMesh(verts, faces, keep, area, sigma, blades)
 
 
-def _implicit(x: np.ndarray, proj: np.ndarray, normals: np.ndarray, tree: cKDTree, params: MLSParams) -> tuple[np.ndarray, np.ndarray]:
-    """The signed distance ``f(x)`` to the sheet of the projected points, and the sheet normal
-    ``n(x)`` there, from the ``lattice_k`` nearest (Gaussian weights; module doc, step 2).
+def _implicit(x: np.ndarray, proj: np.ndarray, normals: np.ndarray, tree: cKDTree, params: MLSParams) -> np.ndarray:
+    """The signed distance ``f(x)`` to the sheet of the projected points, from the ``lattice_k``
+    nearest (Gaussian weights; module doc, step 2).
 
     Two estimates, biased oppositely on a curved sheet: the distance to the weighted centroid along
     the mean normal (the centroid lies inside a bend by k <d^2> / 2: crests sink, troughs rise) and
@@ -323,7 +323,7 @@ def _implicit(x: np.ndarray, proj: np.ndarray, normals: np.ndarray, tree: cKDTre
     to_centroid = np.einsum("nd,nd->n", x - c, nv)
     offsets = np.einsum("nd,nd->n", normals, proj)  # each tangent plane: n_i . y = n_i . p_i
     to_planes = np.einsum("nd,nd->n", x, nsum) - np.einsum("nk,nk->n", w, offsets[idx])
-    return 0.5 * (to_centroid + to_planes), nv
+    return 0.5 * (to_centroid + to_planes)
 
 
 def _margin_blur(v: np.ndarray, t: np.ndarray, ratio: np.ndarray, keep: np.ndarray, params: MLSParams) -> tuple[float, int]:
@@ -334,8 +334,8 @@ def _margin_blur(v: np.ndarray, t: np.ndarray, ratio: np.ndarray, keep: np.ndarr
     interpolation over the triangles the margin crosses, held within [1, 3] x ``kernel_m`` (the
     kernel alone blurs by ``kernel_m``; a nearly flat ratio must not add a huge term). Blades:
     connected pieces of the triangles mostly inside (keep >= 0.5) larger than a disc of radius
-    2 sigma (a speck of noise past the margin is not a blade). Holes are not counted: the sheet's Euler characteristic on benchmark
-    beet leaves ran from -5 to 2 at a 2 mm lattice (-112 at 1 mm), from pinholes in the noisy
+    2 sigma (a speck of noise past the margin is not a blade). Holes are not counted: the sheet's
+    Euler characteristic on benchmark beet leaves ran from -5 to 2 at a 2 mm lattice (-112 at 1 mm), from pinholes in the noisy
     density, each of which would take pi sigma^2 off; an occluded patch loses its area anyway."""
     cross = (keep > 0) & (keep < 1)
     e = np.stack([v[t[cross, 1]] - v[t[cross, 0]], v[t[cross, 2]] - v[t[cross, 0]]], axis=1)  # (T, 2, 3)
