@@ -36,6 +36,11 @@ count: exact-match rate. Leaves are matched to the truth leaves by tip position 
 after turning a reconstructed cloud's tips about the stem axis by the best angle), so a missed or
 split leaf does not shift every other leaf, and a leaf's own measurement never decides its pair. ``--json`` prints one JSON document instead.
 ``--plots DIR`` writes the estimates against the truth as figures (:func:`write_plots`).
+Under each row group two ceilings from the simulator (``phenorig.sim.visibility``, cached in the
+case's ``visibility.json``): the share of the true leaf area the pass could see at all (occlusion)
+and the share its depth frames recorded (the sensor's invalid pixels too), each with the total leaf
+area and area-per-leaf MAPE of an estimate that measured exactly that: the physical limit beside
+our figure.
 
     .venv/bin/python bench/accuracy.py --mode mesh
     .venv/bin/python bench/accuracy.py --mode stores --work /tmp/phenorig-acc --jobs 2 --plots /tmp/phenorig-acc/plots
@@ -160,6 +165,7 @@ def _run_case_stores(case: dict[str, Any], work: str, views: int, resolution: tu
         write_session_store(spec, sim_dir, workers=1)
     t_sim = time.perf_counter() - t0
     stores = sorted(sim_dir.glob("**/session.zarr"))
+    vis = _row_visibility(sim_dir) if case["rig"] == "row" else {}
     rows = []
     t1 = time.perf_counter()
     for store in stores:
@@ -168,10 +174,32 @@ def _run_case_stores(case: dict[str, Any], work: str, views: int, resolution: tu
             tf = sim_dir / p.plant_id / "truth.json"
             truth = json.loads(tf.read_text()) if tf.exists() else None
             axis = np.array([*p.segmentation.stem.centre_xy, 0.0]) if p.segmentation is not None else np.zeros(3)
-            rows.append(_compare(case, p, truth, axis, invariant=True))
+            rows.append(_compare(case, p, truth, axis, invariant=True, visibility=vis.get(p.plant_id)))
         if not res.plants:
             rows.append({"case": case, "status": res.status, "truth": None})
     return {"case": case, "rows": rows, "t_sim_s": t_sim, "t_analyze_s": time.perf_counter() - t1}
+
+
+def _row_visibility(sim_dir: Path) -> dict[str, dict[str, Any]]:
+    """Per plant of a simulated row, the share of its blades the pass could see at all and the share
+    its depth frames recorded (``phenorig.sim.visibility.row_visibility`` on the spec and store the
+    simulator wrote), cached in ``visibility.json`` beside the store; {} when the manifest is missing."""
+    from phenorig.sim.spec import parse_spec
+    from phenorig.sim.visibility import row_visibility
+
+    cache = sim_dir / "visibility.json"
+    if cache.exists():
+        return json.loads(cache.read_text())
+    manifest = sim_dir / "manifest.json"
+    if not manifest.exists():
+        return {}
+    d = json.loads(manifest.read_text())["spec"]
+    if d["rig"].get("sensor") == "kinect_v2":  # manifests written before SimSpec.to_dict dropped its fixed mode
+        d["rig"].pop("resolution", None)
+    stores = sorted(sim_dir.glob("**/session.zarr"))
+    vis = {v.plant_id: v.to_dict() for v in row_visibility(parse_spec(d), store=stores[0] if len(stores) == 1 else None)}
+    cache.write_text(json.dumps(vis, indent=1))
+    return vis
 
 
 def _read_ply_xyz(path: Path) -> np.ndarray:
@@ -222,12 +250,13 @@ def _row_from_cloud(case: dict[str, Any], ply: Path, sim_dir: Path, params: Any)
     prov = ply.parent / "traits.provenance.json"
     poses = json.loads(prov.read_text()).get("reconstruction", {}).get("view_poses_cam2plant") if prov.exists() else None
     split, plants = measure_row(pts, split_row(pts, ids), np.asarray(poses or [], float), AnalyzeParams(plant=params))
+    vis = _row_visibility(sim_dir)
     out = []
     for rp, p in zip(split.plants, plants, strict=True):
         tf = sim_dir / rp.plant_id / "truth.json"
         truth = json.loads(tf.read_text()) if tf.exists() else None
         axis = np.array([*p.segmentation.stem.centre_xy, 0.0]) if p.segmentation is not None else np.array([*rp.foot_xy, 0.0])
-        out.append(_compare(case, p, truth, axis, invariant=True))
+        out.append(_compare(case, p, truth, axis, invariant=True, visibility=vis.get(rp.plant_id)))
     return out
 
 
@@ -301,8 +330,10 @@ def _match_leaves(found: list[Any], truth: list[dict[str, Any]], offset: np.ndar
 
 
 def _compare(case: dict[str, Any], p: Any, truth: dict[str, Any] | None, offset: np.ndarray | float = 0.0,
-             invariant: bool = False) -> dict[str, Any]:
+             invariant: bool = False, visibility: dict[str, Any] | None = None) -> dict[str, Any]:
     row: dict[str, Any] = {"case": {k: v for k, v in case.items() if k != "leaves"}, "plant_id": p.plant_id, "status": p.status}
+    if visibility is not None:
+        row["visibility"] = visibility
     if truth is None:
         row["truth"] = None
         return row
@@ -333,6 +364,26 @@ def _stats(pairs: list[tuple[float, float]]) -> dict[str, float]:
     return {"n": len(arr), "r2": r2, "rmse": float(np.sqrt(np.mean((est - tru) ** 2))),
             "mape_pct": float(100 * np.mean(np.abs(est[nz] - tru[nz]) / np.abs(tru[nz]))) if nz.any() else float("nan"),
             "bias_pct": float(100 * np.median((est[nz] - tru[nz]) / np.abs(tru[nz]))) if nz.any() else float("nan")}
+
+
+def _visibility_stats(vis: list[dict[str, Any]]) -> dict[str, Any]:
+    """The ceilings of a group (``sim/visibility.py``): the share of the true leaf area the pass could
+    see (``seen``: occlusion) and the share its depth frames recorded (``recorded``: the sensor's
+    invalid pixels too), each with the total-leaf-area and area-per-leaf MAPE of an estimate that
+    measured exactly that part of every blade (over all true leaves, matched or not)."""
+    out: dict[str, Any] = {"plants": len(vis)}
+    for what in ("seen", "recorded"):
+        if any(v.get(f"{what}_leaf_area_m2") is None for v in vis):
+            continue
+        share = np.array([v[f"{what}_leaf_area_m2"] / v["total_leaf_area_m2"] for v in vis if v["total_leaf_area_m2"] > 0])
+        frac = np.array([lf[f"{what}_fraction"] for v in vis for lf in v["leaves"]])
+        out[what] = {"leaf_area_pct": float(100 * np.median(share)), "leaf_area_min_pct": float(100 * share.min()),
+                     "tla_mape_pct": float(100 * np.mean(1 - share)), "area_mape_pct": float(100 * np.mean(1 - frac)),
+                     "leaves": int(len(frac)), "leaves_under_half": int(np.sum(frac < 0.5))}
+    if "recorded" in out:  # how often: a blade recorded in one or two frames fuses into a sparse, noisy sheet
+        frames = np.array([lf["recorded_frames"] for v in vis for lf in v["leaves"]])
+        out["recorded"] |= {"frames_median": float(np.median(frames)), "leaves_under_3_frames": int(np.sum(frames < 3))}
+    return out
 
 
 def _angle_stats(pairs: list[tuple[float, float]]) -> dict[str, float]:
@@ -368,6 +419,8 @@ def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
             s[k] = _stats([lf[k] for lf in leaves])
         s["inclination_deg"] = _angle_stats([lf["inclination_deg"] for lf in leaves])
         s["azimuth_deg"] = _angle_stats([lf["azimuth_deg"] for lf in leaves])
+        if g != "all" and rs and all("visibility" in r for r in rs):
+            s["visibility"] = _visibility_stats([r["visibility"] for r in rs])
         out[g] = s
     out["failed"] = [{"plant_id": r.get("plant_id"), "status": r.get("status")} for res in results for r in res["rows"] if r.get("status") != "ok"]
     return out
@@ -504,6 +557,14 @@ def print_report(summary: dict[str, Any], meta: dict[str, Any]) -> None:
         for k in ("inclination_deg", "azimuth_deg"):
             st = s[k]
             print(f"  {k:<28}{st.get('n', 0):>4}{'':>8}{_fmt(st.get('rmse')):>11}  median |err| {_fmt(st.get('median_abs_deg'), True)} deg")
+        for what, label in (("seen", "occlusion ceiling: the pass saw"), ("recorded", "sensor ceiling: its valid depth covered")):
+            v = s.get("visibility", {}).get(what)
+            if v:
+                often = (f"; a leaf's samples were recorded in a median {v['frames_median']:.0f} frames of every 3rd,"
+                         f" {v['leaves_under_3_frames']} leaves in under 3") if "frames_median" in v else ""
+                print(f"  {label} {v['leaf_area_pct']:.1f} % of the true leaf area (median plant, least {v['leaf_area_min_pct']:.1f} %);"
+                      f" measuring exactly that reads total leaf area MAPE {v['tla_mape_pct']:.2f} %, area per leaf {v['area_mape_pct']:.2f} %;"
+                      f" {v['leaves_under_half']} of {v['leaves']} leaves under half{often} (sim/visibility.py)")
     if summary["failed"]:
         print(f"\nnot ok ({len(summary['failed'])}):")
         for f in summary["failed"][:20]:

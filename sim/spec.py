@@ -96,8 +96,11 @@ class SimSpec:
         def clean(d: dict[str, Any]) -> dict[str, Any]:
             return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items() if v is not None}
 
+        rig = clean(asdict(self.rig))
+        if self.rig.sensor == "kinect_v2":  # fixed modes: parse_spec refuses the key (round trip)
+            rig.pop("resolution", None)
         return {
-            "rig": clean(asdict(self.rig)),
+            "rig": rig,
             "plants": [clean(asdict(p)) for p in self.plants],
             "session": dict(self.session),
         }

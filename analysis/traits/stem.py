@@ -214,11 +214,13 @@ def noisy_circle(xy: np.ndarray, centre: np.ndarray, radius: float, sigma0: floa
     def nll(x: np.ndarray) -> float:
         cx, cy, lr, ls, le = x
         r, sg = np.exp(lr), np.exp(ls)
-        eps = 1.0 / (1.0 + np.exp(-le))
+        # eps = 1 / (1 + e^-le) in logs: log eps and log(1 - eps) without rounding eps to 0 or 1
+        # (the simplex explores large |le|; log1p(-1) warned "divide by zero" on row stems)
+        log_eps, log_1m_eps = -np.logaddexp(0.0, -le), -np.logaddexp(0.0, le)
         rho = np.hypot(xy[:, 0] - cx, xy[:, 1] - cy)
         # log of the Rice density per unit area; i0e(a) = I0(a) exp(-a) keeps it finite
         logp = -np.log(2 * np.pi * sg * sg) - (rho - r) ** 2 / (2 * sg * sg) + np.log(i0e(rho * r / (sg * sg)) + 1e-300)
-        return -float(np.logaddexp(np.log1p(-eps) + logp, np.log(eps) - log_area).sum())
+        return -float(np.logaddexp(log_1m_eps + logp, log_eps - log_area).sum())
 
     best = None
     for r_init in (radius, 0.6 * radius):  # the LSQ radius is biased outward: also start inside

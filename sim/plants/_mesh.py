@@ -77,6 +77,18 @@ def triangle_areas(v: np.ndarray, t: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
 
 
+def sample_triangles(v: np.ndarray, t: np.ndarray, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` area-uniform random points on the triangles ``t`` of vertices ``v``, and the index of
+    the triangle each lies on."""
+    a = triangle_areas(v, t)
+    f = rng.choice(len(t), n, p=a / a.sum())
+    u, w = rng.random(n), rng.random(n)
+    flip = u + w > 1
+    u[flip], w[flip] = 1 - u[flip], 1 - w[flip]
+    p0 = v[t[f, 0]]
+    return p0 + u[:, None] * (v[t[f, 1]] - p0) + w[:, None] * (v[t[f, 2]] - p0), f
+
+
 def triangle_normals(v: np.ndarray, t: np.ndarray) -> np.ndarray:
     a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
     n = np.cross(b - a, c - a)

@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from phenorig.sim.plants._mesh import sample_triangles
+
 
 @dataclass(frozen=True)
 class LeafGeom:
@@ -66,13 +68,6 @@ class PlantModel:
         """``n`` area-weighted uniform samples of the plant's surface (triangles labelled >= 1, i.e.
         no scene) with isotropic Gaussian noise ``noise_m``, and each sample's organ label: a cloud
         with exact organ truth for the segmentation and trait tests and benchmarks."""
-        v = self.vertices
         keep = self.labels >= 1
-        t, lab = self.triangles[keep], self.labels[keep]
-        a = np.linalg.norm(np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]]), axis=1)
-        f = rng.choice(len(t), n, p=a / a.sum())
-        u, w = rng.random(n), rng.random(n)
-        flip = u + w > 1
-        u[flip], w[flip] = 1 - u[flip], 1 - w[flip]
-        p = v[t[f, 0]] + u[:, None] * (v[t[f, 1]] - v[t[f, 0]]) + w[:, None] * (v[t[f, 2]] - v[t[f, 0]])
-        return p + rng.normal(0, noise_m, p.shape), lab[f]
+        p, f = sample_triangles(self.vertices, self.triangles[keep], n, rng)
+        return p + rng.normal(0, noise_m, p.shape), self.labels[keep][f]

@@ -74,3 +74,29 @@ def test_clouds_mode_without_a_stores_run_names_the_missing_cases(tmp_path: Path
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert "turntable_d435i_maize_100" in err and "run --mode stores" in err
+
+
+def test_row_groups_print_the_occlusion_and_sensor_ceilings(capsys: pytest.CaptureFixture[str]) -> None:
+    """A row group whose plants carry ``sim.visibility`` figures gets both ceilings: the seen and the
+    recorded share of the true leaf area and the MAPE of measuring exactly that; other groups none."""
+    rows = []
+    for i, (seen, rec) in enumerate(((1.0, 0.9), (0.8, 0.5), (1.0, 1.0))):
+        traits = {k: (0.1, 0.1) for k in accuracy.PLANT_TRAITS}
+        leaves = [{"leaf_index": 1, "area_m2": 0.001, "seen_fraction": seen, "recorded_fraction": rec, "recorded_frames": 2.0 + 10 * i},
+                  {"leaf_index": 2, "area_m2": 0.003, "seen_fraction": 1.0, "recorded_fraction": 1.0, "recorded_frames": 30.0}]
+        vis = {"plant_id": f"R{i}", "total_leaf_area_m2": 0.004, "seen_leaf_area_m2": 0.001 * seen + 0.003,
+               "recorded_leaf_area_m2": 0.001 * rec + 0.003, "leaves": leaves}
+        rows.append({"case": {"rig": "row", "sensor": "d435i", "species": "maize", "seed": 1}, "plant_id": f"R{i}", "status": "ok",
+                     "traits": traits, "leaf_count": (2, 2), "leaves": [], "visibility": vis})
+    rows.append({"case": {"rig": "turntable", "sensor": "d435i", "species": "maize", "seed": 2}, "plant_id": "T", "status": "ok",
+                 "traits": {k: (0.1, 0.1) for k in accuracy.PLANT_TRAITS}, "leaf_count": (2, 2), "leaves": []})
+    summary = accuracy.summarise([{"case": {}, "rows": rows}])
+    v = summary["row/d435i/maize"]["visibility"]
+    assert v["seen"]["leaf_area_pct"] == pytest.approx(100.0) and v["seen"]["leaf_area_min_pct"] == pytest.approx(95.0)
+    assert v["recorded"]["tla_mape_pct"] == pytest.approx(100 * (0.025 + 0.125 + 0.0) / 3)
+    assert v["recorded"]["area_mape_pct"] == pytest.approx(100 * (0.1 + 0.5) / 6)
+    assert v["recorded"]["leaves_under_half"] == 0 and v["recorded"]["leaves_under_3_frames"] == 1
+    assert "visibility" not in summary["turntable/d435i/maize"] and "visibility" not in summary["all"]
+    accuracy.print_report(summary, {"mode": "clouds", "plants": 4, "elapsed_s": 1.0})
+    out = capsys.readouterr().out
+    assert "occlusion ceiling: the pass saw 100.0 %" in out and "sensor ceiling: its valid depth covered 97.5 %" in out

@@ -41,6 +41,14 @@ def test_issue_example_parses(tmp_path: Path):
     assert parse_spec(spec.to_dict()) == spec  # round trip
 
 
+@pytest.mark.parametrize("sensor", ["d435i", "kinect_v2"])
+def test_spec_dict_round_trips_for_every_sensor(sensor: str):
+    """The dict a store's manifest and config hold parses back to the same spec (the Kinect v2's
+    fixed modes: its dict carries no ``resolution``, which parse_spec refuses for it)."""
+    spec = parse_spec({"rig": {"kind": "row", "sensor": sensor, "passes": 2}, "plants": [{"id": "R1", "leaves": 4}]})
+    assert parse_spec(spec.to_dict()) == spec
+
+
 def test_row_defaults():
     spec = parse_spec({"rig": {"kind": "row"}, "plants": [{"id": "R1"}]})
     assert (spec.rig.height_m, spec.rig.tilt_deg, spec.rig.distance_m) == (1.1, 90.0, 0.0)
