@@ -184,12 +184,17 @@ def _row_visibility(sim_dir: Path) -> dict[str, dict[str, Any]]:
     """Per plant of a simulated row, the share of its blades the pass could see at all and the share
     its depth frames recorded (``phenorig.sim.visibility.row_visibility`` on the spec and store the
     simulator wrote), cached in ``visibility.json`` beside the store; {} when the manifest is missing."""
-    from phenorig.sim.spec import parse_spec
-    from phenorig.sim.visibility import row_visibility
+    from dataclasses import asdict
 
+    from phenorig.sim.spec import parse_spec
+    from phenorig.sim.visibility import VisibilityParams, row_visibility
+
+    params = VisibilityParams()
     cache = sim_dir / "visibility.json"
     if cache.exists():
-        return json.loads(cache.read_text())
+        doc = json.loads(cache.read_text())
+        if doc.get("params") == asdict(params):  # else written with other settings: recompute
+            return {pid: {**v, "frame_step": params.frame_step} for pid, v in doc["plants"].items()}
     manifest = sim_dir / "manifest.json"
     if not manifest.exists():
         return {}
@@ -197,9 +202,9 @@ def _row_visibility(sim_dir: Path) -> dict[str, dict[str, Any]]:
     if d["rig"].get("sensor") == "kinect_v2":  # manifests written before SimSpec.to_dict dropped its fixed mode
         d["rig"].pop("resolution", None)
     stores = sorted(sim_dir.glob("**/session.zarr"))
-    vis = {v.plant_id: v.to_dict() for v in row_visibility(parse_spec(d), store=stores[0] if len(stores) == 1 else None)}
-    cache.write_text(json.dumps(vis, indent=1))
-    return vis
+    vis = {v.plant_id: v.to_dict() for v in row_visibility(parse_spec(d), params, store=stores[0] if len(stores) == 1 else None)}
+    cache.write_text(json.dumps({"params": asdict(params), "plants": vis}, indent=1))
+    return {pid: {**v, "frame_step": params.frame_step} for pid, v in vis.items()}
 
 
 def _read_ply_xyz(path: Path) -> np.ndarray:
@@ -382,7 +387,8 @@ def _visibility_stats(vis: list[dict[str, Any]]) -> dict[str, Any]:
                      "leaves": int(len(frac)), "leaves_under_half": int(np.sum(frac < 0.5))}
     if "recorded" in out:  # how often: a blade recorded in one or two frames fuses into a sparse, noisy sheet
         frames = np.array([lf["recorded_frames"] for v in vis for lf in v["leaves"]])
-        out["recorded"] |= {"frames_median": float(np.median(frames)), "leaves_under_3_frames": int(np.sum(frames < 3))}
+        out["recorded"] |= {"frames_median": float(np.median(frames)), "leaves_under_3_frames": int(np.sum(frames < 3)),
+                            "frame_step": int(vis[0].get("frame_step", 1))}
     return out
 
 
@@ -560,8 +566,8 @@ def print_report(summary: dict[str, Any], meta: dict[str, Any]) -> None:
         for what, label in (("seen", "occlusion ceiling: the pass saw"), ("recorded", "sensor ceiling: its valid depth covered")):
             v = s.get("visibility", {}).get(what)
             if v:
-                often = (f"; a leaf's samples were recorded in a median {v['frames_median']:.0f} frames of every 3rd,"
-                         f" {v['leaves_under_3_frames']} leaves in under 3") if "frames_median" in v else ""
+                often = (f"; a leaf's samples were recorded in a median {v['frames_median']:.0f} frames (of every"
+                         f" {v['frame_step']} looked at), {v['leaves_under_3_frames']} leaves in under 3") if "frames_median" in v else ""
                 print(f"  {label} {v['leaf_area_pct']:.1f} % of the true leaf area (median plant, least {v['leaf_area_min_pct']:.1f} %);"
                       f" measuring exactly that reads total leaf area MAPE {v['tla_mape_pct']:.2f} %, area per leaf {v['area_mape_pct']:.2f} %;"
                       f" {v['leaves_under_half']} of {v['leaves']} leaves under half{often} (sim/visibility.py)")

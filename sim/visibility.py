@@ -1,5 +1,6 @@
-"""How much of each leaf a simulated session's camera could see at all: the occlusion ceiling of the
-leaf traits, printed by ``bench/accuracy.py`` beside the row groups' figures.
+"""How much of each leaf a simulated session's camera could see at all, and how much of it its depth
+frames recorded: the occlusion and sensor ceilings of the leaf traits, printed by
+``bench/accuracy.py`` beside the row groups' figures (docs/sim.md).
 
 Why: under a row's top-down or oblique camera the upper leaves hide parts of the lower ones from
 every frame of the pass. No analysis can measure a blade it never saw, so the share of the true
@@ -12,7 +13,9 @@ camera centre crosses no triangle of the scene (``open3d.t.geometry.RaycastingSc
 the same triangles the sensor models render); for a stereo camera (the D435i) from its right
 imager too, since a point only one imager sees has no disparity (its stereo shadow). A sample seen
 in any frame counts as seen. This is geometric visibility only: it is an upper bound on what the
-sensor records, which also loses grazing blades, depth-edge bands and sub-pixel slivers.
+sensor records, which also loses grazing blades, depth-edge bands and sub-pixel slivers; with the
+session store, :func:`recorded` counts those too (a sample whose depth pixel is valid and carries
+the simulator's label of its own leaf) and how many frames recorded each sample.
 """
 
 from __future__ import annotations

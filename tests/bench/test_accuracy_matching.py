@@ -85,7 +85,7 @@ def test_row_groups_print_the_occlusion_and_sensor_ceilings(capsys: pytest.Captu
         leaves = [{"leaf_index": 1, "area_m2": 0.001, "seen_fraction": seen, "recorded_fraction": rec, "recorded_frames": 2.0 + 10 * i},
                   {"leaf_index": 2, "area_m2": 0.003, "seen_fraction": 1.0, "recorded_fraction": 1.0, "recorded_frames": 30.0}]
         vis = {"plant_id": f"R{i}", "total_leaf_area_m2": 0.004, "seen_leaf_area_m2": 0.001 * seen + 0.003,
-               "recorded_leaf_area_m2": 0.001 * rec + 0.003, "leaves": leaves}
+               "recorded_leaf_area_m2": 0.001 * rec + 0.003, "leaves": leaves, "frame_step": 3}
         rows.append({"case": {"rig": "row", "sensor": "d435i", "species": "maize", "seed": 1}, "plant_id": f"R{i}", "status": "ok",
                      "traits": traits, "leaf_count": (2, 2), "leaves": [], "visibility": vis})
     rows.append({"case": {"rig": "turntable", "sensor": "d435i", "species": "maize", "seed": 2}, "plant_id": "T", "status": "ok",
@@ -100,3 +100,4 @@ def test_row_groups_print_the_occlusion_and_sensor_ceilings(capsys: pytest.Captu
     accuracy.print_report(summary, {"mode": "clouds", "plants": 4, "elapsed_s": 1.0})
     out = capsys.readouterr().out
     assert "occlusion ceiling: the pass saw 100.0 %" in out and "sensor ceiling: its valid depth covered 97.5 %" in out
+    assert "median 26 frames (of every 3 looked at), 1 leaves in under 3" in out
