@@ -91,6 +91,32 @@ def blade_samples(model: PlantModel, samples_per_cm2: float, rng: np.random.Gene
     return np.vstack(pts), np.concatenate(idx), np.asarray(areas)
 
 
+@dataclass(frozen=True)
+class PlacedSamples:
+    """The blade samples of every plant of a scene (:func:`place_samples`), rig frame."""
+
+    points: np.ndarray  # (N, 3)
+    plant: np.ndarray  # (N,) index of the plant in the models list
+    leaf: np.ndarray  # (N,) leaf_index
+    areas: list[np.ndarray]  # per plant, its blades' one-sided areas (one per leaf, the models' order)
+
+    def per_leaf(self, models: list[PlantModel], value: Any) -> list[list[Any]]:
+        """``value(mask)`` over each plant's leaves' samples (``mask`` selects them), per plant."""
+        return [[value((self.plant == k) & (self.leaf == lf.leaf_index)) for lf in m.leaves] for k, m in enumerate(models)]
+
+
+def place_samples(models: list[PlantModel], plant2rig: list[np.ndarray], params: VisibilityParams = VisibilityParams()) -> PlacedSamples:
+    """:func:`blade_samples` of every plant (one generator, ``params.seed``), placed in the rig frame by ``plant2rig``."""
+    if len(models) != len(plant2rig):
+        msg = f"visibility: {len(models)} plant models but {len(plant2rig)} placements; pass one plant2rig per model"
+        raise SpecError(msg)
+    rng = np.random.default_rng(params.seed)
+    samples = [blade_samples(m, params.samples_per_cm2, rng) for m in models]
+    return PlacedSamples(np.vstack([sm[0] @ T[:3, :3].T + T[:3, 3] for sm, T in zip(samples, plant2rig, strict=True)]),
+                         np.concatenate([np.full(len(sm[0]), k) for k, sm in enumerate(samples)]),
+                         np.concatenate([sm[1] for sm in samples]), [sm[2] for sm in samples])
+
+
 def _in_camera(points: np.ndarray, depth2rig: np.ndarray) -> np.ndarray:
     """Rig-frame ``points`` in the frame of a camera at ``depth2rig`` (4x4)."""
     rig2cam = np.linalg.inv(depth2rig)
@@ -136,64 +162,47 @@ def seen_from(raycasting: Any, points: np.ndarray, depth2rig: np.ndarray, intr: 
 
 
 def recorded(frames: Any, models: list[PlantModel], plant2rig: list[np.ndarray], depth2rig: np.ndarray, intr: Any,
-             params: VisibilityParams = VisibilityParams()) -> list[list[tuple[float, float]]]:
+             params: VisibilityParams = VisibilityParams(), samples: PlacedSamples | None = None) -> list[list[tuple[float, float]]]:
     """Per plant, per leaf: (the share of the blade the sensor *recorded*: in at least one frame the
     sample's depth pixel is valid and the simulator's label says this plant's leaf; the median
     number of frames that recorded a sample: a blade recorded once is a sparse, noisy sheet in the
-    fused cloud, one recorded in 20 frames a dense one). ``frames``
-    yields ``(frame index, depth (H, W), label (H, W), plant (H, W))`` (a store's
-    ``cameras/<name>`` depth and ``sim/<name>_labels``); ``depth2rig`` holds every frame's pose."""
-    rng = np.random.default_rng(params.seed)
-    samples = [blade_samples(m, params.samples_per_cm2, rng) for m in models]
-    pts = np.vstack([sm[0] @ T[:3, :3].T + T[:3, 3] for sm, T in zip(samples, plant2rig, strict=True)])
-    plant_of = np.concatenate([np.full(len(sm[0]), k) for k, sm in enumerate(samples)])
-    label_of = np.concatenate([sm[1] + 1 for sm in samples])  # the sim's labels: leaf_index + 1
-    got = np.zeros(len(pts), dtype=np.int64)
+    fused cloud, one recorded in 20 frames a dense one). ``frames`` yields ``(frame index,
+    depth (H, W), label (H, W), plant (H, W))`` (a store's ``cameras/<name>`` depth and
+    ``sim/<name>_labels``); ``depth2rig`` holds every frame's pose; ``samples``: :func:`place_samples`'
+    (computed here when None)."""
+    sm = samples if samples is not None else place_samples(models, plant2rig, params)
+    label_of = sm.leaf + 1  # the sim's labels: leaf_index + 1
+    got = np.zeros(len(sm.points), dtype=np.int64)
     for i, depth, label, plant in frames:
-        u, v, inside = _pixels(_in_camera(pts, depth2rig[i]), intr)
+        u, v, inside = _pixels(_in_camera(sm.points, depth2rig[i]), intr)
         t, u, v = np.flatnonzero(inside), u[inside], v[inside]
-        ok = (depth[v, u] > 0) & (label[v, u] == label_of[t]) & (plant[v, u] == plant_of[t])
+        ok = (depth[v, u] > 0) & (label[v, u] == label_of[t]) & (plant[v, u] == sm.plant[t])
         got[t[ok]] += 1
-    out, k = [], 0
-    for m, (p, leaf_idx, _) in zip(models, samples, strict=True):
-        g = got[k : k + len(p)]
-        k += len(p)
-        out.append([(float((g[leaf_idx == lf.leaf_index] > 0).mean()), float(np.median(g[leaf_idx == lf.leaf_index]))) for lf in m.leaves])
-    return out
+    return sm.per_leaf(models, lambda m: (float((got[m] > 0).mean()), float(np.median(got[m]))))
 
 
 def visibility(models: list[PlantModel], plant2rig: list[np.ndarray], raycasting: Any, depth2rig: np.ndarray,
                intr: Any, z_range: tuple[float, float], params: VisibilityParams = VisibilityParams(),
-               baseline_m: float = 0.0) -> list[PlantVisibility]:
+               baseline_m: float = 0.0, samples: PlacedSamples | None = None) -> list[PlantVisibility]:
     """Per plant and leaf, the share of the blade area seen by the depth camera poses ``depth2rig``
     (F, 4, 4) in a scene whose ``raycasting`` holds every plant placed by ``plant2rig``. A stereo
     camera (``baseline_m`` > 0: its right imager that far along the depth frame's +x) measures a
-    point only where both imagers see it."""
-    if len(models) != len(plant2rig):
-        msg = f"visibility: {len(models)} plant models but {len(plant2rig)} placements; pass one plant2rig per model"
-        raise SpecError(msg)
-    rng = np.random.default_rng(params.seed)
-    samples = [blade_samples(m, params.samples_per_cm2, rng) for m in models]
-    pts = np.vstack([s[0] @ T[:3, :3].T + T[:3, 3] for s, T in zip(samples, plant2rig, strict=True)])
-    seen = np.zeros(len(pts), dtype=bool)
+    point only where both imagers see it. ``samples``: :func:`place_samples`' (computed here when None)."""
+    sm = samples if samples is not None else place_samples(models, plant2rig, params)
+    seen = np.zeros(len(sm.points), dtype=bool)
     for pose in np.asarray(depth2rig)[:: max(int(params.frame_step), 1)]:
         todo = np.flatnonzero(~seen)
         if not len(todo):
             break
-        ok = seen_from(raycasting, pts[todo], pose, intr, z_range, params.offset_m)
+        ok = seen_from(raycasting, sm.points[todo], pose, intr, z_range, params.offset_m)
         if baseline_m > 0 and ok.any():
             right = pose.copy()
             right[:3, 3] = pose[:3, 3] + baseline_m * pose[:3, 0]
-            ok[ok] = seen_from(raycasting, pts[todo[ok]], right, intr, z_range, params.offset_m)
+            ok[ok] = seen_from(raycasting, sm.points[todo[ok]], right, intr, z_range, params.offset_m)
         seen[todo[ok]] = True
-    out, k = [], 0
-    for m, (p, leaf_idx, areas) in zip(models, samples, strict=True):
-        s = seen[k : k + len(p)]
-        k += len(p)
-        leaves = tuple(LeafVisibility(lf.leaf_index, float(a), float(s[leaf_idx == lf.leaf_index].mean()))
-                       for lf, a in zip(m.leaves, areas, strict=True))
-        out.append(PlantVisibility(m.plant_id, leaves))
-    return out
+    fractions = sm.per_leaf(models, lambda m: float(seen[m].mean()))
+    return [PlantVisibility(m.plant_id, tuple(LeafVisibility(lf.leaf_index, float(a), f) for lf, a, f in zip(m.leaves, areas, fr, strict=True)))
+            for m, areas, fr in zip(models, sm.areas, fractions, strict=True)]
 
 
 def row_visibility(spec: Any, params: VisibilityParams = VisibilityParams(), store: str | Path | None = None) -> list[PlantVisibility]:
@@ -208,12 +217,13 @@ def row_visibility(spec: Any, params: VisibilityParams = VisibilityParams(), sto
     sim = simulate_row(spec)
     p = sim.sensor.params
     intr = sim.sensor.calibration.depth
+    samples = place_samples(sim.models, sim.plan.plant2row, params)
     vis = visibility(sim.models, sim.plan.plant2row, sim.scene.raycasting, sim.plan.cam2row, intr,
-                     (p.min_z_m, p.max_z_m), params, baseline_m=float(getattr(p, "baseline_m", 0.0)))
+                     (p.min_z_m, p.max_z_m), params, baseline_m=float(getattr(p, "baseline_m", 0.0)), samples=samples)
     if store is None:
         return vis
     rec = recorded(_store_frames(store, sim.sensor.name, len(sim.plan.cam2row), params.frame_step), sim.models,
-                   sim.plan.plant2row, sim.plan.cam2row, intr, params)
+                   sim.plan.plant2row, sim.plan.cam2row, intr, params, samples=samples)
     return [replace(pv, leaves=tuple(replace(lf, recorded_fraction=r, recorded_frames=n) for lf, (r, n) in zip(pv.leaves, rs, strict=True)))
             for pv, rs in zip(vis, rec, strict=True)]
 

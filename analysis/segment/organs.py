@@ -759,9 +759,9 @@ def _split_neck(v: np.ndarray, idx: np.ndarray, stem: Stem, params: OrganParams)
         strand = None
     if strand is not None:
         track, last = strand
-        off = cKDTree(track).query(p)[0]
-        young = (bins >= 0) & (bins <= last) & (off > params.petiole_tube_m)
-        young |= _young_tip(p, bins, young & (bins == last), (off > params.petiole_tube_m) & (bins > last), params)
+        off_track = cKDTree(track).query(p)[0] > params.petiole_tube_m
+        young = (bins >= 0) & (bins <= last) & off_track
+        young |= _young_tip(p, bins, young & (bins == last), off_track & (bins > last), params)
         # the older leaf's blade lies beyond the young tip, the older leaf is the larger and the
         # young one a blade wider than any petiole's section (a 2 petiole_tube_m ball): a strip
         # cut along one curled blade is no petiole of another
@@ -809,7 +809,7 @@ def _pieces(p: np.ndarray, mask: np.ndarray, params: OrganParams) -> list[np.nda
 def _petiole_strand(p: np.ndarray, bins: np.ndarray, params: OrganParams) -> tuple[np.ndarray, int] | None:
     """The older petiole beside a young blade (:func:`_split_neck`), followed bin by bin.
 
-    In a bin of two or more pieces (:func:`_bin_pieces`; bin ``k`` of ``bins``) every narrow one
+    In a bin of two or more pieces (:func:`_pieces`; bin ``k`` of ``bins``) every narrow one
     (:func:`_section_centre`) may be a petiole's section. Narrow pieces chain from bin to bin while
     each centre lies within ``neck_bin_m + petiole_tube_m`` per bin of the one before, bridging up
     to 2 bins where the two touch (one piece); near the crown both leaves' petioles are narrow, so
@@ -882,11 +882,9 @@ def _follow_strand(p: np.ndarray, bins: np.ndarray, narrow: dict[int, list[np.nd
     k = k0 + way
     while 1 <= k <= max(narrow, default=0) and merged < max_merged:
         guess = 2 * prev[-1] - prev[-2] if len(prev) > 1 else prev[-1]
-        best, own = None, False
-        for c in narrow.get(k, []):
-            if c is not None and np.linalg.norm(c - guess) <= params.neck_bin_m + params.petiole_tube_m:
-                if best is None or np.linalg.norm(c - guess) < np.linalg.norm(best - guess):
-                    best, own = c, len(narrow[k]) > 1
+        cands = [(float(np.linalg.norm(c - guess)), c) for c in narrow.get(k, []) if c is not None]
+        cands = [dc for dc in cands if dc[0] <= params.neck_bin_m + params.petiole_tube_m]
+        best, own = (min(cands, key=lambda dc: dc[0])[1], len(narrow[k]) > 1) if cands else (None, False)
         if best is None:
             near = (bins == k) & (np.linalg.norm(p - guess, axis=1) <= params.petiole_tube_m)
             if near.sum() < params.min_petiole_points:

@@ -335,8 +335,9 @@ def _margin_blur(v: np.ndarray, t: np.ndarray, ratio: np.ndarray, keep: np.ndarr
     kernel alone blurs by ``kernel_m``; a nearly flat ratio must not add a huge term). Blades:
     connected pieces of the triangles mostly inside (keep >= 0.5) larger than a disc of radius
     2 sigma (a speck of noise past the margin is not a blade). Holes are not counted: the sheet's
-    Euler characteristic on benchmark beet leaves ran from -5 to 2 at a 2 mm lattice (-112 at 1 mm), from pinholes in the noisy
-    density, each of which would take pi sigma^2 off; an occluded patch loses its area anyway."""
+    Euler characteristic on benchmark beet leaves ran from -5 to 2 at a 2 mm lattice (-112 at
+    1 mm), from pinholes in the noisy density, each of which would take pi sigma^2 off; an occluded
+    patch loses its area anyway."""
     cross = (keep > 0) & (keep < 1)
     e = np.stack([v[t[cross, 1]] - v[t[cross, 0]], v[t[cross, 2]] - v[t[cross, 0]]], axis=1)  # (T, 2, 3)
     r = ratio[t[cross]]
