@@ -224,7 +224,7 @@ def measure_row(points: np.ndarray, split: RowSplit, view_poses: list[np.ndarray
         spacing = _local_spacing(positions, i)
         pp = replace(params.plant, species=species.get(rp.plant_id, species["*"]), ground_area_m2=spacing * params.inter_row_m)
         own = points[rp.mask]
-        pp = row_plant_params(pp, own, view_poses, rp.stem_foot_xy)
+        pp = row_plant_params(pp, view_poses, rp.stem_foot_xy)
         pt = _measure(own, pp, rp.plant_id, session_id)
         if nadir:
             apply_unobservable(pt, nadir_unobservable(own, rp.foot_xy))

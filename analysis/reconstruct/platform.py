@@ -13,19 +13,37 @@ displacement (from depth) as the travelled distance, a frame kept every ``step_m
 median displacement as the coarse (translation) transform S, then colored ICP.
 
 Both pose streams are smoothed before they are sampled at the frames (:class:`PoseSmoothing`): a
-local quadratic fit in time over ``ts_window_s`` of prism positions and ``imu_window_s`` of attitudes.
-A ground platform moves slowly against the sensors' rates (seed 004: <= 0.8 m/s, seed 003: 0.2-0.6
-m/s; its roll / pitch wobble is below ~1 Hz) while the total station's few-mm noise (SPS930, seed
-004 §2.1) and the IMU's attitude noise are white at 20 Hz / 100 Hz; a quadratic over 0.45 s / 0.3 s
-passes motion up to ~2-3 Hz. On the simulated row (seed 300) it halves the per-frame pose error
-against the truth (5.2 -> 2.3 mm RMS camera position, 0.42 -> 0.14 deg attitude).
+local quadratic fit in time. A ground platform moves slowly against the sensors' rates (seed 004:
+<= 0.8 m/s, seed 003: 0.2-0.6 m/s) while the total station's few-mm noise (SPS930, seed 004 §2.1)
+and the IMU's attitude noise are white at 20 Hz / 100 Hz. What is smooth differs by part:
+
+- roll and pitch wobble at up to ~1 Hz: a quadratic over ``imu_window_s`` = 0.3 s passes them;
+- the heading follows the steering (a fraction of a Hz, and a spin turn over seconds): smoothed
+  over ``yaw_window_s`` = 1 s;
+- the prism on its 1.5 m mast swings with the wobble (1 cm at 0.4 deg), but the platform's
+  reference point on the ground does not: with an IMU, the prism positions less the IMU-rotated
+  mast (``p_prism - R_wb prism_b``) are smoothed over ``reference_window_s`` = 1.5 s and the
+  camera put back on with the frame's attitude. Without an IMU the prism track itself is smoothed
+  over ``ts_window_s`` = 0.45 s, which passes the wobble.
+
+Relative pose error is what blurs a fused row: carry the ground point under one frame's camera
+to the frame 20 frames (0.2 m) on, once by the estimated and once by the true poses. Median
+distance between the two on the benchmark's simulated rows (bench/accuracy.py):
+
+============================================  ==========================  ==================
+row                                           prism over 0.45 s (before)  this (module doc)
+============================================  ==========================  ==================
+seedlings, top-down D435i (seed 301)          2.88 mm                     1.21 mm
+overlapping, top-down D435i (seed 300)        3.17 mm                     1.56 mm
+two-sided Kinect v2, 45 deg (seed 301)        2.92 mm                     1.57 mm
+============================================  ==========================  ==================
 
 Platform frame (config): x forward, y left, z up, origin at the reference point on the ground.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -72,8 +90,10 @@ class PoseSmoothing:
     the pose streams at the frame times (module doc). A window with fewer than ``min_samples``
     samples falls back to plain interpolation."""
 
-    ts_window_s: float = 0.45  # 9 samples of a 20 Hz total station
+    ts_window_s: float = 0.45  # 9 samples of a 20 Hz total station (the prism track, no IMU)
     imu_window_s: float = 0.3  # 30 samples of a 100 Hz VN-100
+    yaw_window_s: float = 1.0  # the heading; <= imu_window_s: smoothed with roll and pitch
+    reference_window_s: float = 1.5  # with an IMU: the reference point under the prism; 0: the prism track
     polyorder: int = 2
     min_samples: int = 5
 
@@ -128,7 +148,17 @@ def smooth_attitude(t_src: np.ndarray, rot: Rotation, t_query: np.ndarray, param
     sm = local_poly(t_src, q, tq, params.imu_window_s, params.polyorder, params.min_samples)
     if sm is None:
         return r
-    return Rotation.from_quat(sm / np.linalg.norm(sm, axis=1, keepdims=True))
+    out = Rotation.from_quat(sm / np.linalg.norm(sm, axis=1, keepdims=True))
+    if params.yaw_window_s <= params.imu_window_s:
+        return out
+    # the heading over its own, longer window (module doc); roll and pitch as fitted above
+    yaw = np.unwrap(rot.as_euler("ZYX")[:, 0])
+    ys = local_poly(t_src, yaw, tq, params.yaw_window_s, params.polyorder, params.min_samples)
+    if ys is None:
+        return out
+    ypr = out.as_euler("ZYX")
+    ypr[:, 0] = ys[:, 0]
+    return Rotation.from_euler("ZYX", ypr)
 
 
 def interpolate_positions(t_src: np.ndarray, xyz: np.ndarray, t_query: np.ndarray, max_gap_s: float = 0.5) -> np.ndarray:
@@ -229,20 +259,27 @@ def poses_from_streams(
 ) -> np.ndarray:
     """(n, 4, 4) cam2world per frame (module doc). Without an IMU the heading comes from the track
     (platform x along the velocity, level). ``smoothing=None`` interpolates the raw streams."""
-    if smoothing is None:
-        p = interpolate_positions(ts_t_ns, prism_xyz, frame_t_ns)
-    else:
-        p = smooth_positions(ts_t_ns, prism_xyz, frame_t_ns, smoothing)
-    if imu_rot is not None and imu_t_ns is not None:
+    prism_b = np.asarray(geometry.prism_lever_m, dtype=np.float64)
+    has_imu = imu_rot is not None and imu_t_ns is not None
+    if has_imu:
         if smoothing is None:
             R_wb = interpolate_attitude(imu_t_ns, imu_rot, frame_t_ns).as_matrix()
         else:
             R_wb = smooth_attitude(imu_t_ns, imu_rot, frame_t_ns, smoothing).as_matrix()
+    if has_imu and smoothing is not None and smoothing.reference_window_s > 0:
+        # the reference point on the ground: the prism less its mast, turned by the attitude at each
+        # total-station sample; it has no wobble, so it takes the long window (module doc)
+        R_ts = smooth_attitude(imu_t_ns, imu_rot, ts_t_ns, smoothing).as_matrix()
+        ground = prism_xyz - np.einsum("nij,j->ni", R_ts, prism_b)
+        p = smooth_positions(ts_t_ns, ground, frame_t_ns, replace(smoothing, ts_window_s=smoothing.reference_window_s))
+        lever = geometry.cam2platform[:3, 3]
     else:
+        p = interpolate_positions(ts_t_ns, prism_xyz, frame_t_ns) if smoothing is None else smooth_positions(ts_t_ns, prism_xyz, frame_t_ns, smoothing)
+        lever = geometry.cam2platform[:3, 3] - prism_b
+    if not has_imu:
         vel = np.gradient(p, axis=0)
         yaw = np.arctan2(vel[:, 1], vel[:, 0])
         R_wb = Rotation.from_euler("Z", yaw[:, None]).as_matrix()  # (n, 1): one angle per frame
-    lever = geometry.cam2platform[:3, 3] - np.asarray(geometry.prism_lever_m)
     out = np.tile(np.eye(4), (len(frame_t_ns), 1, 1))
     out[:, :3, :3] = R_wb @ geometry.cam2platform[:3, :3]
     out[:, :3, 3] = p + np.einsum("nij,j->ni", R_wb, lever)

@@ -340,45 +340,25 @@ def top_down_view(view_poses: list[np.ndarray] | np.ndarray, params: Observabili
     return bool(np.median(-fwd[:, 2]) >= np.cos(np.radians(params.max_tilt_deg)))
 
 
-def nadir_noise_ratio(view_poses: list[np.ndarray] | np.ndarray, point: np.ndarray, max_off_axis_deg: float = 45.0) -> float:
-    """Across-blade noise variance relative to the blade-normal one for a plant at ``point`` seen by
-    a row's cameras (``LeafParams.lateral_noise_ratio``).
-
-    Depth noise runs along the viewing rays. Over the views that see ``point`` (ray within
-    ``max_off_axis_deg`` of the optical axis: a D435i's depth field is 87 x 58 deg) the rays' second
-    moment D = E[d d^T] splits into a horizontal part, where a blade's lateral direction lies, and the
-    vertical part, which the blade-normal scatter of a cross-section measures: the ratio is
-    (D_xx + D_yy) / 2 / D_zz. The simulated row (36 views along 1.7 m at 1.1 m): 0.11, where a
-    turntable's 25 deg views would give 2.3; there the isotropic 1 is what the benchmark bears out,
-    so this is for row sessions only (the two-sided row's 45 deg views from both sides: 0.39-0.42).
-
-    A per-cross-section model (each slice's lateral and normal directions through D) was tried on
-    the benchmark row and removed less of the width bias (mean per-leaf error -6.8 %, against -2.2 %
-    with this ratio and -12.4 % with 1): a tilted section's blade-normal scatter holds more of the
-    vertical noise than D predicts, presumably the blade's own curvature within the slice."""
-    poses = np.asarray(view_poses, dtype=np.float64).reshape(-1, 4, 4)
-    if len(poses) == 0 or not np.isfinite(point).all():
-        return 1.0
-    d = np.asarray(point, dtype=np.float64)[None, :3] - poses[:, :3, 3]
-    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
-    seen = np.einsum("ij,ij->i", d, poses[:, :3, 2]) >= np.cos(np.radians(max_off_axis_deg))
-    if not seen.any():
-        return 1.0
-    D = d[seen].T @ d[seen] / int(seen.sum())
-    return float(0.5 * (D[0, 0] + D[1, 1]) / max(D[2, 2], 1e-12))
-
+#: the across-blade noise share row widths take off (row_plant_params: none)
+ROW_LATERAL_NOISE_RATIO = 0.0
 
 #: the height's top under top-down cameras (row_plant_params)
 NADIR_TOP_QUANTILE = 0.999
 
 
-def row_plant_params(params: Any, points: np.ndarray, view_poses: list[np.ndarray] | np.ndarray | None,
-                     foot_xy: np.ndarray | None = None) -> Any:
+def row_plant_params(params: Any, view_poses: list[np.ndarray] | np.ndarray | None, foot_xy: np.ndarray | None = None) -> Any:
     """A row plant's ``PlantParams`` (phenorig.analysis.traits.plant) from the session's.
 
-    - Widths take the across-blade noise of the views' rays (:func:`nadir_noise_ratio`: 0.11 under
-      the seedling row's top-down D435i, 0.39-0.42 under the two-sided row's 45 deg Kinect v2, whose
-      leaf widths it took from 9.2 to 6.0 % MAPE and total leaf area from 9.3 to 4.6 %).
+    - Widths take no noise variance off a row blade's spread (``LeafParams.lateral_noise_ratio``
+      = 0). The fused row blade's blurred fringe is thin (a pass sees each blade from one side, in
+      a few dozen frames) and the outlier filters strip it: its spread is the blade's. With the
+      platform poses' reference-point smoothing (reconstruct.platform), the two-sided row's leaf
+      widths read -5.3 % (MAPE 6.1 %) taking off the across-blade share of the views' rays (0.39-0.42,
+      the model used before), -4.0 % at half of it, -1.9 % (4.0 %) with none; total leaf area 6.5,
+      4.5, 2.6 % MAPE; the top-down seedling row's widths 11.8 and 11.3 % (its rays' share was 0.11).
+      Before that smoothing, the rows' pose blur (3 mm between frames) widened the blades by about
+      what the ray model took off.
     - Under top-down cameras (:func:`top_down_view`), or when the views are unknown, the organ
       segmentation keeps the leaves that do not reach the stem (``OrganParams.detached_leaves``: the
       split gave them to the plant; the canopy hides their bases). Seen from the side the stem is in
@@ -397,8 +377,7 @@ def row_plant_params(params: Any, points: np.ndarray, view_poses: list[np.ndarra
       quantile there reads low: 1.08 %)."""
     if view_poses is None or not len(view_poses):
         return replace(params, organs=replace(params.organs, detached_leaves=True))
-    ratio = nadir_noise_ratio(view_poses, np.median(np.asarray(points, dtype=np.float64).reshape(-1, 3), axis=0))
-    out = replace(params, leaf=replace(params.leaf, lateral_noise_ratio=ratio))
+    out = replace(params, leaf=replace(params.leaf, lateral_noise_ratio=ROW_LATERAL_NOISE_RATIO))
     if top_down_view(view_poses):
         out = replace(out, organs=replace(out.organs, detached_leaves=True), canopy=replace(out.canopy, projected="grid"),
                       height=replace(out.height, top_quantile=NADIR_TOP_QUANTILE))

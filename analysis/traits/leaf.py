@@ -47,9 +47,8 @@ class LeafParams:
     width_estimator: str = "variance"  # or "cumulant" or "edge"; see _spread_width (fused clouds have in-plane noise)
     # the across-blade (in-plane) noise variance as a multiple of the blade-normal noise variance each
     # cross-section measures. 1: isotropic, right for fused turntable clouds (views from every azimuth:
-    # maize width bias -1.2 % on the benchmark; 2 would read -7.5 %). A top-down platform camera's
-    # depth noise runs along near-vertical rays and leaves a blade's horizontal lateral direction
-    # almost alone; phenorig analyze sets this from the views there (segment.row.nadir_noise_ratio)
+    # maize width bias -1.2 % on the benchmark; 2 would read -7.5 %). Row plants take 0: their
+    # blurred fringe is stripped by the outlier filters (segment.row.row_plant_params)
     lateral_noise_ratio: float = 1.0
     max_profile_points: int = 12000  # widths are variances: a random subset of a dense leaf measures the same
     midrib: str = "geodesic"  # or "polynomial" (seed 002)

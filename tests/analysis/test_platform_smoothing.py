@@ -12,6 +12,7 @@ from phenorig.analysis.errors import PoseStreamError
 from phenorig.analysis.reconstruct.platform import (
     PlatformGeometry,
     PoseSmoothing,
+    interpolate_attitude,
     local_poly,
     poses_from_streams,
     smooth_attitude,
@@ -98,3 +99,63 @@ def test_frames_at_the_ends_of_the_streams_are_not_extrapolated_noise():
     rms = np.sqrt(np.mean(np.square(err), axis=0))
     # measured: ends 0.18 / 0.20 deg, middle 0.14 deg (the half-window quadratic: 0.33 / 0.36 deg)
     assert rms[0] < 0.25 and rms[2] < 0.25 and rms[1] < 0.15, rms
+
+
+def _platform(t_s: np.ndarray) -> tuple[np.ndarray, Rotation]:
+    """A platform's reference point on the ground and its attitude: 0.3 m/s along x with a 1 cm
+    steering sway at 0.15 Hz, heading along the sway, roll / pitch wobble of 0.4 / 0.28 deg at
+    0.7 / 0.91 Hz (sim.rigs.PlatformParams)."""
+    ref = np.stack([0.3 * t_s, 0.01 * np.sin(2 * np.pi * 0.15 * t_s), np.zeros_like(t_s)], axis=1)
+    yaw = np.degrees(np.arctan2(0.01 * 2 * np.pi * 0.15 * np.cos(2 * np.pi * 0.15 * t_s), 0.3))
+    ypr = np.stack([yaw, 0.28 * np.sin(2 * np.pi * 0.91 * t_s + 1.0), 0.4 * np.sin(2 * np.pi * 0.7 * t_s)], axis=1)
+    return ref, Rotation.from_euler("ZYX", ypr, degrees=True)
+
+
+def test_the_reference_point_and_heading_windows_halve_the_relative_pose_error():
+    """The prism on its 1.55 m mast swings with the wobble; the reference point under it does not.
+    Smoothing that point over 1.5 s (and the heading over 1 s) must bring the relative camera
+    error between frames 0.2 m apart (what blurs a fused row) well below the 0.45 s prism window's."""
+    rng = np.random.default_rng(11)
+    geom = PlatformGeometry((-0.25, 0.0, 1.55), np.eye(4))
+    geom.cam2platform[:3, 3] = [0.35, 0.0, 1.1]
+    t_ts = np.arange(0, 8e9, 5e7).astype(np.int64)
+    t_imu = np.arange(0, 8e9, 1e7).astype(np.int64)
+    frames = np.arange(1e9, 7e9, 1e9 / 30).astype(np.int64)
+    ref_ts, rot_ts = _platform(t_ts / 1e9)
+    prism = ref_ts + rot_ts.apply(geom.prism_lever_m) + rng.normal(0, 0.002, (len(t_ts), 3))
+    _, rot_imu = _platform(t_imu / 1e9)
+    noisy = rot_imu * Rotation.from_euler("ZYX", rng.normal(0, 1, (len(t_imu), 3)) * [0.5, 0.1, 0.1], degrees=True)
+    ref_f, rot_f = _platform(frames / 1e9)
+    true = np.tile(np.eye(4), (len(frames), 1, 1))
+    true[:, :3, :3] = rot_f.as_matrix()
+    true[:, :3, 3] = ref_f + rot_f.apply(geom.cam2platform[:3, 3])
+
+    def relative_error(poses: np.ndarray) -> float:
+        ground = np.array([0.0, 0.0, -1.1, 1.0])  # under the camera (camera = platform axes here)
+        d = []
+        for k in range(len(frames) - 20):
+            est = np.linalg.inv(poses[k + 20]) @ poses[k] @ ground
+            tru = np.linalg.inv(true[k + 20]) @ true[k] @ ground
+            d.append(np.linalg.norm((est - tru)[:3]))
+        return float(np.median(d))
+
+    old = relative_error(poses_from_streams(frames, t_ts, prism, t_imu, noisy, geom, PoseSmoothing(yaw_window_s=0, reference_window_s=0)))
+    new = relative_error(poses_from_streams(frames, t_ts, prism, t_imu, noisy, geom))
+    assert new < 0.6 * old, (new, old)
+    # noise-free streams: the reference-point path is exact, as the prism path is
+    clean = poses_from_streams(frames, t_ts, ref_ts + rot_ts.apply(geom.prism_lever_m), t_imu, rot_imu, geom)
+    np.testing.assert_allclose(clean[:, :3, 3], true[:, :3, 3], atol=5e-4)
+
+
+def test_the_heading_window_keeps_a_spin_turn():
+    """A platform spinning on the spot (yaw 0 -> 180 deg over 4 s, smoothstep; rigs.RowPlan): the
+    1 s heading window must follow it to within a quarter of a degree (measured 0.19 deg, at the
+    steps in angular acceleration where the turn starts and ends; the platform is past the row's
+    end then)."""
+    t = np.arange(0, 8e9, 1e7).astype(np.int64)
+    s = np.clip((t / 1e9 - 2.0) / 4.0, 0, 1)
+    rot = Rotation.from_euler("Z", (180 * (3 * s**2 - 2 * s**3))[:, None], degrees=True)
+    q = np.arange(1.5e9, 6.5e9, 1e8).astype(np.int64)
+    out = smooth_attitude(t, rot, q)
+    err = np.degrees((out.inv() * interpolate_attitude(t, rot, q)).magnitude())
+    assert err.max() < 0.25, err.max()

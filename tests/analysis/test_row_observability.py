@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from phenorig.analysis.segment.row import NADIR_STEM_TRAITS, nadir_noise_ratio, nadir_unobservable, row_plant_params, top_down_view
+from phenorig.analysis.segment.row import NADIR_STEM_TRAITS, nadir_unobservable, row_plant_params, top_down_view
 from phenorig.analysis.traits.plant import PlantParams
 
 
@@ -81,28 +81,19 @@ def _looking_at(centre: np.ndarray, target: np.ndarray) -> np.ndarray:
     return T
 
 
-def test_nadir_noise_ratio_follows_the_ray_geometry():
-    """Views straight down every 5 cm along a 1.7 m track at 1.1 m: the rays that see a plant under
-    the track are near vertical and the across-blade noise is a tenth of the normal one. A
-    turntable's ring of views at 25 deg elevation gives cos^2(25) / 2 / sin^2(25) = 2.3 instead
-    (the reason the ratio is applied to row sessions only); a row seen at 45 deg from both sides
-    lies between (the rays along the row add horizontal noise). Unseen points keep 1."""
+def test_row_plants_take_no_noise_off_their_widths():
+    """Row plants' widths take no noise variance off the blade's spread (the outlier filters strip
+    a pass's thin blurred fringe, segment.row.row_plant_params); a plant with no views keeps the
+    session's (isotropic) ratio, as a turntable plant does."""
     track = [_looking_at(np.array([x, 0.0, 1.1]), np.array([x, 0.0, 0.0])) for x in np.arange(-0.85, 0.851, 0.05)]
-    r = nadir_noise_ratio(track, np.array([0.0, 0.0, 0.1]))
-    assert 0.05 < r < 0.2
-    ring = [_looking_at(0.8 * np.array([np.cos(a), np.sin(a), 0.0]) + [0, 0, 0.8 * np.tan(np.radians(25))], np.zeros(3))
-            for a in np.radians(np.arange(0, 360, 10))]
-    e = np.radians(25)
-    assert nadir_noise_ratio(ring, np.zeros(3)) == pytest.approx(np.cos(e) ** 2 / 2 / np.sin(e) ** 2, rel=1e-6)
-    assert nadir_noise_ratio(track, np.array([5.0, 5.0, 0.0])) == 1.0
-    pts = np.array([[0.0, 0.0, 0.05], [0.0, 0.0, 0.15]])
-    assert row_plant_params(PlantParams(), pts, track).leaf.lateral_noise_ratio == pytest.approx(r)
+    assert row_plant_params(PlantParams(), track).leaf.lateral_noise_ratio == 0.0
     sides = [_looking_at(np.array([x, y, 0.94]), np.array([x, 0.0, 0.0])) for x in np.arange(-0.85, 0.851, 0.05) for y in (0.94, -0.94)]
-    two = row_plant_params(PlantParams(), pts, sides, foot_xy=np.zeros(2))
-    assert r < two.leaf.lateral_noise_ratio < 1.0
+    two = row_plant_params(PlantParams(), sides, foot_xy=np.zeros(2))
+    assert two.leaf.lateral_noise_ratio == 0.0
+    assert row_plant_params(PlantParams(), None).leaf.lateral_noise_ratio == PlantParams().leaf.lateral_noise_ratio == 1.0
     assert two.canopy.projected == "outlines" and two.foot_xy is None  # oblique rays widen the silhouette
     assert not two.organs.detached_leaves  # the stem is in view: a piece off it is a fragment
-    nadir = row_plant_params(PlantParams(), pts, track)
+    nadir = row_plant_params(PlantParams(), track)
     assert nadir.organs.detached_leaves and nadir.height.top_quantile == 0.999  # vertical noise lifts the highest point
     assert two.height.top_quantile == 1.0
 
@@ -117,7 +108,7 @@ def test_row_plants_under_a_top_down_camera_take_the_grid_projected_area():
 
     track = [_looking_at(np.array([x, 0.0, 1.1]), np.array([x, 0.0, 0.0])) for x in np.arange(-0.85, 0.851, 0.05)]
     pts, _ = sample(plant("maize", 4, 3), 30_000, 0.001, 3)
-    params = row_plant_params(PlantParams(), pts, track)
+    params = row_plant_params(PlantParams(), track)
     assert params.canopy.projected == "grid" and PlantParams().canopy.projected == "outlines"
     grid = measure_plant(pts, params)
     outl = measure_plant(pts, replace(params, canopy=replace(params.canopy, projected="outlines")))
@@ -142,9 +133,9 @@ def test_the_stem_foot_stands_the_row_plants_hull_on_the_ground():
     seen = pts[pts[:, 2] > 0.06]
     track = [_looking_at(np.array([x, 0.0, 1.1]), np.array([x, 0.0, 0.0])) for x in np.arange(-0.85, 0.851, 0.05)]
     foot = np.zeros(2)
-    params = row_plant_params(PlantParams(), seen, track, foot)
+    params = row_plant_params(PlantParams(), track, foot)
     assert params.foot_xy == (0.0, 0.0)
-    assert row_plant_params(PlantParams(), seen, None, foot).foot_xy is None
+    assert row_plant_params(PlantParams(), None, foot).foot_xy is None
     truth = compute_truth(model)["convex_hull_volume_m3"]
     with_foot = measure_plant(seen, params)
     without = measure_plant(seen, replace(params, foot_xy=None))

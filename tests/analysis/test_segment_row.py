@@ -102,7 +102,7 @@ def test_row_plants_keep_their_detached_leaves() -> None:
     b = own == 1
     lone = segment_organs(pts[b], OrganParams(species="maize"))
     assert np.all(lone.labels[leaf[b]] == LABEL_SCENE)
-    params = row_plant_params(PlantParams(), pts[b], None)
+    params = row_plant_params(PlantParams(), None)
     assert params.organs.detached_leaves and params.leaf.lateral_noise_ratio == 1.0  # no views: no noise model
     seg = segment_organs(pts[b], replace(params.organs, species="maize"))
     assert seg.leaf_count == lone.leaf_count + 1
