@@ -117,6 +117,9 @@ class ReconstructParams:
     occlusion_ground_m: float = 0.02
     occlusion_neighbour_m: float = 0.005
     platform_step_m: float = 0.05
+    # pose streams: the local-quadratic windows (reconstruct/platform.py module doc); None: the raw
+    # streams interpolated
+    pose_smoothing: plat.PoseSmoothing | None = plat.PoseSmoothing()
     platform_icp: bool = False  # optional: ICP on flat rows slides along the track (see docs)
     platform: dict[str, Any] | None = field(default=None, hash=False)  # overrides config["platform"]
     framing: FramingParams = FramingParams()  # turntable: is the whole plant in view (reconstruct/framing.py)
@@ -633,7 +636,7 @@ def _platform_poses(sess: Session, params: ReconstructParams, report: dict[str, 
         geom = plat.PlatformGeometry.from_config(config)
         # the mount is the depth camera's (the sensor's reference frame); our views are colour-frame
         geom = plat.PlatformGeometry(geom.prism_lever_m, geom.cam2platform @ np.linalg.inv(sess.model.depth_to_color))
-        poses = plat.poses_from_streams(t, ts.t_host_ns, xyz, imu_t, imu_rot, geom)
+        poses = plat.poses_from_streams(t, ts.t_host_ns, xyz, imu_t, imu_rot, geom, params.pose_smoothing)
         # a local origin under the first frame: site coordinates (km-scale eastings) would cost
         # precision in the 1 mm voxel grid
         origin = poses[0, :3, 3].copy()
@@ -644,7 +647,8 @@ def _platform_poses(sess: Session, params: ReconstructParams, report: dict[str, 
         travelled = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pos, axis=0), axis=1))])
         ks = list(np.unique(np.searchsorted(travelled, np.arange(0, travelled[-1] + 1e-9, params.platform_step_m))))
         ks = [k for k in ks if k < len(t)]
-        report["poses"] = {"source": "totalstation+imu" if imu_names else "totalstation", "imu": imu_names[:1]}
+        report["poses"] = {"source": "totalstation+imu" if imu_names else "totalstation", "imu": imu_names[:1],
+                           "smoothing": asdict(params.pose_smoothing) if params.pose_smoothing is not None else None}
         return ks, [poses[k] for k in ks], True
     # seed 003: SIFT displacement between adjacent colour frames
     if not sess.has_color:

@@ -28,15 +28,16 @@ and the IMU's attitude noise are white at 20 Hz / 100 Hz. What is smooth differs
 
 Relative pose error is what blurs a fused row: carry the ground point under one frame's camera
 to the frame 20 frames (0.2 m) on, once by the estimated and once by the true poses. Median
-distance between the two on the benchmark's simulated rows (bench/accuracy.py):
+distance between the two on the benchmark's simulated rows (``bench/platform_poses.py``, which
+prints these side by side):
 
-============================================  ==========================  ==================
-row                                           prism over 0.45 s (before)  this (module doc)
-============================================  ==========================  ==================
-seedlings, top-down D435i (seed 301)          2.88 mm                     1.21 mm
-overlapping, top-down D435i (seed 300)        3.17 mm                     1.56 mm
-two-sided Kinect v2, 45 deg (seed 301)        2.92 mm                     1.57 mm
-============================================  ==========================  ==================
+=====================================  =======  ==========================  ===========
+row                                    ours     prism over 0.45 s (before)  raw streams
+=====================================  =======  ==========================  ===========
+seedlings, top-down D435i (seed 301)   1.21 mm  2.88 mm                     6.43 mm
+overlapping, top-down D435i (seed 300) 1.56 mm  3.17 mm                     6.54 mm
+two-sided Kinect v2, 45 deg (seed 301) 1.68 mm  3.04 mm                     7.18 mm
+=====================================  =======  ==========================  ===========
 
 Platform frame (config): x forward, y left, z up, origin at the reference point on the ground.
 """

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import open3d as o3d
 import pytest
@@ -115,6 +117,9 @@ def test_row_from_total_station_and_imu(tmp_path):
     assert _heights_ok(res.cloud, 0.006)
     # the total station's site coordinates end up relative to the first frame
     assert np.isclose(rep["site_origin_m"][0], 500.0 + 0.35, atol=1e-6)
+    assert rep["poses"]["smoothing"]["reference_window_s"] == 1.5  # the report names the pose windows
+    raw = reconstruct_session(path, dataclasses.replace(PARAMS, pose_smoothing=None))
+    assert raw.report["poses"]["smoothing"] is None and _heights_ok(raw.cloud, 0.006)
 
 
 def test_row_without_pose_streams_uses_sift_odometry(tmp_path):
