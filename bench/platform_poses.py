@@ -14,7 +14,7 @@ Side by side, from the same run and the same streams:
   the total station's own noise (2 mm per sample in the simulator, SPS930 class).
 
 Stores come from ``bench/accuracy.py --work W`` (``W/sim/<row case>/row/session.zarr``) and are
-simulated into W when missing (about a minute per row).
+simulated into W when missing (6 min for the three on this machine).
 
     .venv/bin/python bench/platform_poses.py [--work W] [--apart 20] [--json]
 """
