@@ -37,7 +37,7 @@ import accuracy  # noqa: E402  (the benchmark's row cases and their simulator sp
 
 from phenorig.analysis.reconstruct import platform as plat  # noqa: E402
 from phenorig.analysis.reconstruct.pipeline import ReconstructParams, _platform_poses  # noqa: E402
-from phenorig.analysis.store_io import open_session  # noqa: E402
+from phenorig.analysis.store_io import Session, open_session  # noqa: E402
 from phenorig.sim.writers import write_session_store  # noqa: E402
 
 #: the variants, ours first
@@ -56,12 +56,11 @@ def _store(case: dict[str, Any], work: Path) -> Path:
     return next(sim_dir.glob("**/session.zarr"))
 
 
-def _true_poses(store: Path) -> np.ndarray:
+def _true_poses(sess: Session) -> np.ndarray:
     """The depth camera's true poses per frame (the simulator's ``sim_truth`` stream attributes)."""
-    sess = open_session(store)
     truth = sess.reader.stream(f"cameras/{sess.camera}").attrs.get("sim_truth") or {}
     if "cam2row" not in truth:
-        msg = f"{store}: no sim_truth.cam2row in the camera stream's attributes; this benchmark needs a simulator store"
+        msg = f"{sess.path}: no sim_truth.cam2row in the camera stream's attributes; this benchmark needs a simulator store"
         raise SystemExit(msg)
     return np.asarray(truth["cam2row"], dtype=np.float64).reshape(-1, 4, 4)
 
@@ -81,7 +80,7 @@ def relative_errors(est: dict[int, np.ndarray], true: np.ndarray, apart: int, de
 
 def measure(store: Path, apart: int) -> dict[str, Any]:
     sess = open_session(store)
-    true = _true_poses(store)
+    true = _true_poses(sess)
     # the ground (z = 0) along the optical axis: the camera's height over the axis' downward slope
     depth = float(np.median([t[2, 3] / max(-t[2, 2], 1e-6) for t in true]))
     out: dict[str, Any] = {"frames": len(true)}
