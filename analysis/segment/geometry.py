@@ -11,9 +11,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import open3d as o3d
+from scipy.optimize import minimize
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
+from scipy.special import i0e
 
 
 @dataclass(frozen=True)
@@ -235,3 +237,41 @@ def persistent_maxima(graph: "coo_matrix", height: np.ndarray, min_persistence: 
     peaks = np.array([peak[r] for r in uniq], dtype=np.int64)
     persistence = np.array([pers.get(r, np.inf) for r in uniq])
     return lab, peaks, persistence
+
+
+def noisy_circle(xy: np.ndarray, centre: np.ndarray, radius: float, sigma0: float = 0.0015,
+                 r_max: float | None = None) -> tuple[np.ndarray, float, float, float]:
+    """Maximum-likelihood circle under isotropic Gaussian noise with uniform clutter.
+
+    Why: the least-squares circle on noisy points is biased outward (Chernov 2010, "Circular and
+    linear regression" ch. 6); traits.stem's module doc gives the model. Used by the stem diameter
+    fit and by the stem tracker's ring radius (segment.organs).
+
+    Density of a 2-D point x: (1 - eps) Rice(|x - c|; R, sigma) / (2 pi |x - c|) + eps / (pi r_max^2),
+    i.e. exp(-(rho^2 + R^2) / 2 sigma^2) I0(rho R / sigma^2) / (2 pi sigma^2) for the noisy circle.
+    Returns ``(centre, R, sigma, eps)``; starts from the LSQ ``centre``/``radius``.
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    c0 = np.asarray(centre, dtype=np.float64)
+    rmax = float(r_max if r_max is not None else np.linalg.norm(xy - c0, axis=1).max() + 1e-4)
+    log_area = np.log(np.pi * rmax**2)
+
+    def nll(x: np.ndarray) -> float:
+        cx, cy, lr, ls, le = x
+        r, sg = np.exp(lr), np.exp(ls)
+        # eps = 1 / (1 + e^-le) in logs: log eps and log(1 - eps) without rounding eps to 0 or 1
+        # (the simplex explores large |le|; log1p(-1) warned "divide by zero" on row stems)
+        log_eps, log_1m_eps = -np.logaddexp(0.0, -le), -np.logaddexp(0.0, le)
+        rho = np.hypot(xy[:, 0] - cx, xy[:, 1] - cy)
+        # log of the Rice density per unit area; i0e(a) = I0(a) exp(-a) keeps it finite
+        logp = -np.log(2 * np.pi * sg * sg) - (rho - r) ** 2 / (2 * sg * sg) + np.log(i0e(rho * r / (sg * sg)) + 1e-300)
+        return -float(np.logaddexp(log_1m_eps + logp, log_eps - log_area).sum())
+
+    best = None
+    for r_init in (radius, 0.6 * radius):  # the LSQ radius is biased outward: also start inside
+        x0 = np.array([c0[0], c0[1], np.log(max(r_init, 1e-4)), np.log(sigma0), -2.0])
+        res = minimize(nll, x0, method="Nelder-Mead", options={"maxiter": 3000, "xatol": 1e-7, "fatol": 1e-7})
+        if best is None or res.fun < best.fun:
+            best = res
+    cx, cy, lr, ls, le = best.x
+    return np.array([cx, cy]), float(np.exp(lr)), float(np.exp(ls)), float(1.0 / (1.0 + np.exp(-le)))

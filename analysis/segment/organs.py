@@ -64,6 +64,7 @@ from phenorig.analysis.segment.geometry import (
     azimuth_sectors,
     geodesic_assign,
     geodesic_distance,
+    noisy_circle,
     normals_and_curvature,
     persistent_maxima,
     radius_components,
@@ -94,6 +95,11 @@ class OrganParams:
     slab_m: float = 0.004  # stem tracking slab height
     foot_height_m: float = 0.006  # slab above the soil where the stem foot is found
     surface_tolerance_m: float = 0.0018  # |distance to axis - radius| below this is stem surface
+    ring_radius: str = "noisy_circle"  # maize: the rings' radius from a Rice + clutter fit (_refine_rings); or "median"
+    shell_sigmas: float = 2.5  # ... and the stem shell this many of its fitted sigma
+    ring_fit_min_points: int = 50
+    ring_fit_max_points: int = 1500
+    ring_fit_max_clutter: float = 0.9  # ... a fit calling more of the slabs' points clutter keeps the medians
     coverage: float = 0.55  # fraction of 16 azimuth sectors the stem ring must be seen in
     max_gap_slabs: int = 2  # the stem ends after this many slabs without a ring ...
     max_gap_m: float = 0.032  # ... unless a ring is seen again within this height: a node's leaf base hides the stem
@@ -146,6 +152,8 @@ class Stem:
     radius_m: float  # median radius of the tracked rings
     slabs: np.ndarray  # (S, 4): z_mid, cx, cy, r of every tracked slab
     surface_tolerance_m: float = 0.0018
+    # the stem-diameter fit takes the points up to this far beyond the labelled shell (_refine_rings)
+    fit_band_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -290,14 +298,26 @@ def track_stem(points: np.ndarray, params: OrganParams) -> Stem:
                 break
         zb += params.slab_m
     sl = np.array(slabs) if slabs else np.array([[lo, centre[0], centre[1], r0]])
-    sl, tol = _refine_rings(points, sl, params)
-    return Stem(np.asarray(sl[0, 1:3]), float(top), float(np.median(sl[:, 3])), sl, tol)
+    sl, tol, fit_band = _refine_rings(points, sl, params)
+    return Stem(np.asarray(sl[0, 1:3]), float(top), float(np.median(sl[:, 3])), sl, tol, fit_band)
 
 
-def _refine_rings(points: np.ndarray, sl: np.ndarray, params: OrganParams) -> tuple[np.ndarray, float]:
+def _refine_rings(points: np.ndarray, sl: np.ndarray, params: OrganParams) -> tuple[np.ndarray, float, float]:
     """Re-centre each slab's radius on the median residual of the points near its ring (the 30 %
     quantile rings sit inside the noisy surface) and size the surface tolerance from the residual
-    spread (2.5 sigma, MAD estimate) so a noisier sensor gets a wider stem shell."""
+    spread (2.5 sigma, MAD estimate) so a noisier sensor gets a wider stem shell.
+
+    Maize, ``ring_radius="noisy_circle"``: the median residual is still the noisy surface's radius,
+    not the stem's. A point of a stem of radius R blurred by depth noise sigma lies at a
+    Rice-distributed distance, E ~ R + sigma^2 / 2R (traits.stem's module doc), and the leaf bases
+    around a seedling's stem push the median further out: on the two-sided Kinect row the rings of
+    R301_1/5/9 read 5.2/5.7/5.1 mm against true radii of 3.5/4.9/2.6 mm, and the shell reached 10 mm
+    from the axis, taking 3-25 % of the lowest and youngest blades. So the slabs' points are pooled
+    in their rings' frame and fitted by the Rice + clutter likelihood (``noisy_circle``); the radii
+    move by ``R - median`` and the shell is ``shell_sigmas`` of the fitted sigma. The shell before
+    this correction is kept as the stem-diameter fit's band (returned third, as the distance beyond
+    the new shell): that fit models the clutter itself, and cut at the narrower shell it loses the
+    Rice tail it needs (turntable D435i maize stem diameter MAPE 7.4 -> 12.2 %)."""
     sl = sl.copy()
     band = 2.0 * params.surface_tolerance_m
     all_res = []
@@ -310,10 +330,33 @@ def _refine_rings(points: np.ndarray, sl: np.ndarray, params: OrganParams) -> tu
             sl[i, 3] += float(np.median(res))
             all_res.append(res - np.median(res))
     if not all_res:
-        return sl, params.surface_tolerance_m
+        return sl, params.surface_tolerance_m, 0.0
     r = np.concatenate(all_res)
     sigma = 1.4826 * float(np.median(np.abs(r)))
-    return sl, float(np.clip(2.5 * sigma, params.surface_tolerance_m, 3 * params.surface_tolerance_m))
+    tol = float(np.clip(2.5 * sigma, params.surface_tolerance_m, 3 * params.surface_tolerance_m))
+    if params.species != "maize" or params.ring_radius == "median":
+        return sl, tol, 0.0
+    if params.ring_radius != "noisy_circle":
+        msg = f"OrganParams.ring_radius {params.ring_radius!r} is unknown; use 'noisy_circle' or 'median'"
+        raise SegmentationError(msg)
+    rel = []
+    for i in range(len(sl)):
+        d = points[np.abs(z - sl[i, 0]) <= params.slab_m / 2, :2] - sl[i, 1:3]
+        rel.append(d[np.hypot(d[:, 0], d[:, 1]) < sl[i, 3] + tol])
+    xy = np.vstack(rel)
+    if len(xy) < params.ring_fit_min_points:
+        return sl, tol, 0.0
+    if len(xy) > params.ring_fit_max_points:  # four parameters: a few hundred points determine them
+        xy = xy[np.random.default_rng(0).choice(len(xy), params.ring_fit_max_points, replace=False)]
+    r_med = float(np.median(sl[:, 3]))
+    _, r_ml, sigma_ml, eps = noisy_circle(xy, np.zeros(2), r_med, r_max=r_med + tol)
+    if not (np.isfinite(r_ml) and np.isfinite(sigma_ml)) or r_ml < sigma_ml or eps > params.ring_fit_max_clutter:
+        # no ring resolved under the noise (or the fit took the slabs for clutter): keep the medians
+        return sl, tol, 0.0
+    shift = r_ml - r_med
+    sl[:, 3] = np.maximum(sl[:, 3] + shift, 0.5 * params.voxel_m)
+    tol_ml = float(np.clip(params.shell_sigmas * sigma_ml, params.surface_tolerance_m, 3 * params.surface_tolerance_m))
+    return sl, tol_ml, max(0.0, (r_med + tol) - (r_ml + tol_ml))
 
 
 def _stem_frame(points: np.ndarray, stem: Stem) -> tuple[np.ndarray, np.ndarray]:
@@ -324,6 +367,19 @@ def _stem_frame(points: np.ndarray, stem: Stem) -> tuple[np.ndarray, np.ndarray]
     cy = np.interp(zq, sl[:, 0], sl[:, 2])
     r = np.interp(zq, sl[:, 0], sl[:, 3])
     return np.hypot(points[:, 0] - cx, points[:, 1] - cy), r
+
+
+def stem_fit_mask(points: np.ndarray, seg: OrganSegmentation, soil_tolerance_m: float) -> np.ndarray:
+    """The points the stem-diameter fit takes: the stem label and, below the tracked top, every
+    point within the stem shell plus ``Stem.fit_band_m`` (:func:`_refine_rings`: the labels' shell
+    is narrower than the fit's clutter model needs)."""
+    pts = np.asarray(points, dtype=np.float64)
+    mask = seg.labels == LABEL_STEM
+    if seg.stem.fit_band_m <= 0:
+        return mask
+    dist, r = _stem_frame(pts, seg.stem)
+    band = (dist < r + seg.stem.surface_tolerance_m + seg.stem.fit_band_m) & (pts[:, 2] <= seg.stem.top_z) & (pts[:, 2] >= soil_tolerance_m)
+    return mask | band
 
 
 def segment_organs(points: np.ndarray, params: OrganParams = OrganParams()) -> OrganSegmentation:
@@ -361,6 +417,9 @@ def segment_organs(points: np.ndarray, params: OrganParams = OrganParams()) -> O
             "species": params.species,
             "voxel_m": params.voxel_m,
             "surface_tolerance_m": params.surface_tolerance_m,
+            **({"ring_radius": params.ring_radius, "shell_sigmas": params.shell_sigmas} if params.species == "maize" else {}),
+            "stem_shell_m": round(stem.surface_tolerance_m, 6),
+            "stem_fit_band_m": round(stem.fit_band_m, 6),
             "cluster_radius_m": params.cluster_radius_m,
             "min_leaf_points": params.min_leaf_points,
             "split": params.split,
@@ -948,7 +1007,8 @@ def _labels_region_growing(v: np.ndarray, above: np.ndarray, stem: Stem, params:
     return lab
 
 
-def _insertion_z(p: np.ndarray, dist: np.ndarray, r: np.ndarray, species: str, edge_m: float = 0.0, band_m: float = 0.002) -> float:
+def _insertion_z(p: np.ndarray, dist: np.ndarray, r: np.ndarray, species: str, edge_m: float = 0.0, band_m: float = 0.002,
+                 inner_m: float = -np.inf) -> float:
     """Height where a leaf meets the stem: maize, the lowest height at which the blade leaves the stem
     zone (the shell of radius ``r + edge_m`` around the axis); sugar beet, the z of the leaf point
     nearest the axis.
@@ -960,12 +1020,17 @@ def _insertion_z(p: np.ndarray, dist: np.ndarray, r: np.ndarray, species: str, e
     rising from the whorl almost vertically, the most. The node is where the strip starts: the lowest
     leaf voxel within ``band_m`` of the zone edge (the cluster was cut at that edge, so its points
     there are where the blade crosses it). Leaf voxels carry the cloud's noise but no stray points of
-    the stem (those are inside the zone), so the lowest is a robust low end, not an outlier."""
+    the stem (those are inside the zone), so the lowest is a robust low end, not an outlier.
+
+    ``inner_m``: leaf voxels closer to the stem than this are not used. The stem's own noisy
+    fringe beyond a narrow shell (``Stem.fit_band_m`` > 0, :func:`_refine_rings`) goes back to the
+    leaf it touches with the margin's points and runs down the stem below the node: counted, it
+    read the D435i turntable insertions 5-14 mm low (median |error| 1.4 -> 2.2 mm)."""
     j = int(np.argmin(dist))
     z_near = float(p[j, 2])
     if species != "maize":
         return z_near
-    near = dist - r < edge_m + band_m
+    near = (dist - r < edge_m + band_m) & (dist - r >= inner_m)
     if near.sum() < 3:
         return z_near
     return float(np.min(p[near, 2]))
@@ -976,10 +1041,12 @@ def _order_leaves(v: np.ndarray, lab: np.ndarray, stem: Stem, species: str = "ma
     ids = [k for k in np.unique(lab) if k >= 2]
     ins = []
     dist, r = _stem_frame(v, stem)
-    edge = stem.surface_tolerance_m + params.stem_margin_m
+    # the edge of the stem zone before the rings' correction: the fit band (_insertion_z, inner_m)
+    inner = stem.surface_tolerance_m + stem.fit_band_m if stem.fit_band_m > 0 else -np.inf
+    edge = stem.surface_tolerance_m + stem.fit_band_m + params.stem_margin_m
     for k in ids:
         sel = np.flatnonzero(lab == k)
-        ins.append(_insertion_z(v[sel], dist[sel], r[sel], species, edge, params.insertion_band_m))
+        ins.append(_insertion_z(v[sel], dist[sel], r[sel], species, edge, params.insertion_band_m, inner))
     order = np.argsort(ins, kind="stable")
     out = lab.copy()
     for rank, j in enumerate(order):

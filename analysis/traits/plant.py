@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from phenorig.analysis.errors import AnalysisError, NotObservableError
-from phenorig.analysis.segment.organs import LABEL_SCENE, LABEL_STEM, OrganParams, OrganSegmentation, leaf_label, segment_organs
+from phenorig.analysis.segment.organs import LABEL_SCENE, LABEL_STEM, OrganParams, OrganSegmentation, leaf_label, segment_organs, stem_fit_mask
 from phenorig.analysis.traits.canopy import (
     CanopyParams,
     canopy_breadth,
@@ -28,7 +28,7 @@ from phenorig.analysis.traits.canopy import (
 )
 from phenorig.analysis.traits.height import HeightParams, height_sphere, height_zrange, plant_height
 from phenorig.analysis.traits.leaf import LeafParams, LeafTraits, leaf_traits
-from phenorig.analysis.traits.stem import StemParams, holds_a_window, stem_diameter, stem_height
+from phenorig.analysis.traits.stem import StemParams, stem_diameter, stem_height
 
 
 @dataclass(frozen=True)
@@ -238,21 +238,21 @@ def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str
             if lt is not None:
                 out.leaves.append(lt)
         if params.species == "maize":
-            # nodes: the leaves' bases prolonged to the stem surface (extend_to_stem), else the segmentation's
-            nodes = [lt.insertion_height_m for lt in out.leaves] if len(out.leaves) == seg.leaf_count else list(seg.insertions_z)
-            node_source = "leaf bases prolonged to the stem" if len(out.leaves) == seg.leaf_count else "segmentation insertions"
-            if not holds_a_window(stem_pts, nodes, params.stem) and holds_a_window(stem_pts, list(seg.insertions_z), params.stem):
-                # a near-vertical young leaf's base prolonged to the wrong height: its node lands on a
-                # neighbour's and the internode shrinks to millimetres (D435i M102: 3.3 mm for a true
-                # 16 mm); where each blade leaves the stem zone is then the better node
-                nodes, node_source = list(seg.insertions_z), "segmentation insertions (the leaf bases bound an internode too short for a window)"
-            # the leaves' points let the stem fit drop blade bases fused with the stem (stem.py module doc)
-            r = attempt("stem_diameter_m", lambda: stem_diameter(stem_pts, nodes, params.stem, leaf_points=pts[labels >= leaf_label(1)]))
+            # nodes: where each blade leaves the stem zone (the segmentation's insertions): median
+            # |error| 1.8 mm on the D435i turntable benchmark's 122 leaves, 1.6 mm on the Kinect's,
+            # against 6.4 and 4.0 mm for the leaves' bases prolonged to the stem surface (extend_to_stem)
+            nodes, node_source = list(seg.insertions_z), "segmentation insertions"
+            # the fit's band is wider than the labels' stem shell (segment.organs._refine_rings), and
+            # the leaves' points beyond it let the fit drop blade bases fused with the stem (stem.py module doc)
+            band = np.zeros(len(pts), dtype=bool)
+            band[finite] = stem_fit_mask(pts_ok, seg, organ_params.soil_tolerance_m)
+            fit_pts, blade_pts = pts[band], pts[(labels >= leaf_label(1)) & ~band]
+            r = attempt("stem_diameter_m", lambda: stem_diameter(fit_pts, nodes, params.stem, leaf_points=blade_pts))
             if r is not None:
-                out.stem_diameter_m, prov["stem_diameter_m"] = r[0], {**r[1], "nodes": node_source}
+                out.stem_diameter_m, prov["stem_diameter_m"] = r[0], {**r[1], "nodes": node_source, "band_beyond_shell_m": round(seg.stem.fit_band_m, 6)}
                 ring = (r[0], "stem_diameter_m")
             elif prov.get("stem_diameter_m", {}).get("status") == "not_observable":
-                ring = _apex_ring(stem_pts, nodes, params.stem, pts[labels >= leaf_label(1)])
+                ring = _apex_ring(fit_pts, nodes, params.stem, blade_pts)
             r = attempt("stem_height_m", lambda: stem_height(stem_pts, params.stem))
             if r is not None:
                 out.stem_height_m, prov["stem_height_m"] = r

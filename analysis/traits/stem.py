@@ -61,12 +61,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares, minimize
+from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
-from scipy.special import i0e
 
 from phenorig.analysis.errors import NotObservableError, TraitError
-from phenorig.analysis.segment.geometry import azimuth_sectors, ransac_line
+from phenorig.analysis.segment.geometry import azimuth_sectors, noisy_circle, ransac_line
 
 
 @dataclass(frozen=True)
@@ -198,40 +197,6 @@ def fit_cylinder(points: np.ndarray, params: StemParams = StemParams(), axis_hin
     return Cylinder(sol_pt, axis, r, inl)
 
 
-def noisy_circle(xy: np.ndarray, centre: np.ndarray, radius: float, sigma0: float = 0.0015,
-                 r_max: float | None = None) -> tuple[np.ndarray, float, float, float]:
-    """Maximum-likelihood circle under isotropic Gaussian noise with uniform clutter (module doc).
-
-    Density of a 2-D point x: (1 - eps) Rice(|x - c|; R, sigma) / (2 pi |x - c|) + eps / (pi r_max^2),
-    i.e. exp(-(rho^2 + R^2) / 2 sigma^2) I0(rho R / sigma^2) / (2 pi sigma^2) for the noisy circle.
-    Returns ``(centre, R, sigma, eps)``; starts from the LSQ ``centre``/``radius``.
-    """
-    xy = np.asarray(xy, dtype=np.float64)
-    c0 = np.asarray(centre, dtype=np.float64)
-    rmax = float(r_max if r_max is not None else np.linalg.norm(xy - c0, axis=1).max() + 1e-4)
-    log_area = np.log(np.pi * rmax**2)
-
-    def nll(x: np.ndarray) -> float:
-        cx, cy, lr, ls, le = x
-        r, sg = np.exp(lr), np.exp(ls)
-        # eps = 1 / (1 + e^-le) in logs: log eps and log(1 - eps) without rounding eps to 0 or 1
-        # (the simplex explores large |le|; log1p(-1) warned "divide by zero" on row stems)
-        log_eps, log_1m_eps = -np.logaddexp(0.0, -le), -np.logaddexp(0.0, le)
-        rho = np.hypot(xy[:, 0] - cx, xy[:, 1] - cy)
-        # log of the Rice density per unit area; i0e(a) = I0(a) exp(-a) keeps it finite
-        logp = -np.log(2 * np.pi * sg * sg) - (rho - r) ** 2 / (2 * sg * sg) + np.log(i0e(rho * r / (sg * sg)) + 1e-300)
-        return -float(np.logaddexp(log_1m_eps + logp, log_eps - log_area).sum())
-
-    best = None
-    for r_init in (radius, 0.6 * radius):  # the LSQ radius is biased outward: also start inside
-        x0 = np.array([c0[0], c0[1], np.log(max(r_init, 1e-4)), np.log(sigma0), -2.0])
-        res = minimize(nll, x0, method="Nelder-Mead", options={"maxiter": 3000, "xatol": 1e-7, "fatol": 1e-7})
-        if best is None or res.fun < best.fun:
-            best = res
-    cx, cy, lr, ls, le = best.x
-    return np.array([cx, cy]), float(np.exp(lr)), float(np.exp(ls)), float(1.0 / (1.0 + np.exp(-le)))
-
-
 def internode_bounds(top_z: float, insertions_z: list[float], params: StemParams = StemParams()) -> tuple[float, float] | None:
     """(node below, node above) of the ``params.internode``-th internode (:func:`internode_points`),
     the highest one when there are fewer; ``None`` without any insertion below ``top_z``."""
@@ -247,15 +212,6 @@ def internode_bounds(top_z: float, insertions_z: list[float], params: StemParams
 def _stem_top(stem_points: np.ndarray) -> float:
     """Top of the internodes: the highest stem point (the youngest internode ends there)."""
     return float(stem_points[:, 2].max()) if len(stem_points) else 0.0
-
-
-def holds_a_window(stem_points: np.ndarray, insertions_z: list[float], params: StemParams = StemParams()) -> bool:
-    """Whether the internode the nodes bound on this stem is long enough for the narrowest window
-    (``narrowest_min_m``) once trimmed by ``trim_fraction`` at both nodes. Maize internodes above the
-    2nd are centimetres long; two leaf insertions within a few millimetres of each other mean one of
-    them is misplaced (traits/plant.py picks the segmentation's insertions then)."""
-    lo_hi = internode_bounds(_stem_top(stem_points), insertions_z, params)
-    return lo_hi is not None and (lo_hi[1] - lo_hi[0]) * (1 - 2 * params.trim_fraction) >= params.narrowest_min_m
 
 
 def internode_points(

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from phenorig.analysis.errors import NotObservableError, TraitError
-from phenorig.analysis.traits.stem import StemParams, blade_noise_sigma, fit_cylinder, holds_a_window, noisy_circle, stem_diameter
+from phenorig.analysis.traits.stem import StemParams, blade_noise_sigma, fit_cylinder, noisy_circle, stem_diameter
 
 RNG = np.random.default_rng(7)
 
@@ -136,15 +136,6 @@ def test_blade_exclusion_drops_a_blade_base_fused_with_the_stem() -> None:
     ex = prov["blade_exclusion"]
     assert ex["dropped"] > 0 and ex["noise_sigma_m"] == pytest.approx(sigma, rel=0.35)
     assert ex["sigmas"] == StemParams().blade_exclusion_sigmas
-
-
-def test_internode_bounds_that_cannot_hold_a_window_are_flagged() -> None:
-    # a 16 mm 3rd internode holds the 4 mm window after trimming a fifth at each node; 3.3 mm (two
-    # leaf bases prolonged to nearly the same height, D435i M102 of the benchmark) does not
-    stem = np.c_[np.zeros((2, 2)), [0.0, 0.1]]  # the internodes end at its top, 0.1 m
-    assert holds_a_window(stem, [0.01, 0.02, 0.03, 0.046])
-    assert not holds_a_window(stem, [0.01, 0.02, 0.03, 0.0333])
-    assert not holds_a_window(stem, [])
 
 
 def test_the_youngest_internode_is_not_fitted_unless_asked() -> None:
