@@ -77,10 +77,16 @@ class LeafParams:
     # maize: a leaf based within this of the tracked stem top and more than this above its insertion
     # height is prolonged down the stem to it (extend_down_stem: the youngest leaf's sheath); 0: off
     sheath_tolerance_m: float = 0.005
+    # ... and the strip of blade that prolongation covers counts in the area at this share of the
+    # blade's max width (:func:`leaf_traits`: the youngest leaf's area read -18 % on 3-leaf seedlings); 0: length only
+    sheath_width_fraction: float = 0.5
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.lateral_noise_ratio) and self.lateral_noise_ratio >= 0):
             msg = f"lateral_noise_ratio must be a finite number >= 0 (1 = isotropic noise), got {self.lateral_noise_ratio}"
+            raise ValueError(msg)
+        if not 0.0 <= self.sheath_width_fraction <= 1.0:
+            msg = f"sheath_width_fraction must be within 0..1 (a share of the blade's max width), got {self.sheath_width_fraction}"
             raise ValueError(msg)
 
 
@@ -469,7 +475,18 @@ def leaf_traits(
     """All per-leaf traits of one leaf cloud (metres, levelled z-up). With ``stem_radius_m`` the midrib
     is prolonged to the stem surface (:func:`extend_to_stem`) and the missing strip's area added;
     with ``sheath`` (maize: the segmentation's insertion height and the tracked stem top) a base at
-    the stem top goes down the stem to the insertion (:func:`extend_down_stem`, length only)."""
+    the stem top goes down the stem to the insertion (:func:`extend_down_stem`).
+
+    The blade that prolongation covers, between the node and the stem top, lay inside the stem shell
+    and was labelled stem: without it the youngest leaf's area read low on every benchmark group
+    (clouds mode: -18 % on the D435i turntable's 3-leaf seedlings, -15 % on the Kinect's, -13 % on
+    the two-sided row's, against -1 % for the older leaves) while its length was right. Its width is
+    not measurable there (the blade wraps the stem; the first measured widths, at the stem top, are
+    the wrapped blade's and over-counted the strip: two-sided row total leaf area 2.1 -> 4.1 %), so
+    the strip takes ``sheath_width_fraction`` of the blade's max width: a maize blade widens from
+    about 0.45 of its max width at the base (Dornbusch et al. 2011's profile, sim/plants/maize.py).
+    Measured on the clouds of the accuracy benchmark, 0.4, 0.5 and 0.6 all gave area per leaf MAPE
+    within 0.15 point of each other on every turntable and two-sided group."""
     if len(points) < params.min_points:
         msg = f"leaf has {len(points)} points, fewer than {params.min_points}; it is too small to measure"
         raise TraitError(msg)
@@ -498,13 +515,14 @@ def leaf_traits(
         prof = _inset_margins(prof, params.margin_offset_m)
     centres, widths, chords, tilts = prof.centres, prof.widths, prof.chords, prof.tilts
     width = _smooth_max(chords, params.width_window)
-    ext = 0.0
+    ext = sheath_ext = 0.0
     if stem_radius_m is not None:
         sxy = np.asarray(stem_xy, dtype=np.float64)
         mid, ext = extend_to_stem(mid, sxy, stem_radius_m)
         if sheath is not None and params.sheath_tolerance_m > 0:
-            # length only: a strip added for the area would take the blade's width at the stem top
-            mid, _ = extend_down_stem(mid, sxy, stem_radius_m, *sheath, params.sheath_tolerance_m)
+            mid, sheath_ext = extend_down_stem(mid, sxy, stem_radius_m, *sheath, params.sheath_tolerance_m)
+    # the blade strip down the stem to the node (docstring); a descent cut off the midrib adds none
+    sheath_area = max(sheath_ext, 0.0) * params.sheath_width_fraction * width
     blade_from = 0.0
     full_poly = mid.polyline
     full_edges = prof.edges  # the petiole too: it is part of the plant's silhouette and hull
@@ -525,7 +543,7 @@ def leaf_traits(
     method = area_method(params)
     if method == "strip":
         first = widths[widths > 0][:2].mean() if (widths > 0).any() else 0.0
-        area = float(np.sum(widths) * (centres[1] - centres[0] if len(centres) > 1 else params.slice_m)) + ext * first
+        area = float(np.sum(widths) * (centres[1] - centres[0] if len(centres) > 1 else params.slice_m)) + ext * first + sheath_area
     elif method == "poisson":
         area = poisson_area(thin, params)
     elif method == "mls":
@@ -536,7 +554,7 @@ def leaf_traits(
             s_all, _, _ = develop(blade_pts, full_poly)
             blade_pts = blade_pts[s_all - ext >= blade_from]
         first = widths[widths > 0][:2].mean() if (widths > 0).any() else 0.0
-        area = surface.mls_area(blade_pts, params.mls) + ext * first
+        area = surface.mls_area(blade_pts, params.mls) + ext * first + sheath_area
         area = max(area - 2.0 * params.margin_offset_m * mid.length_m, 0.0)  # both margins of the blade
     else:
         msg = f"unknown leaf area method {params.area!r}; use 'auto', 'strip', 'poisson' or 'mls'"
@@ -562,7 +580,7 @@ def leaf_traits(
             "length_m": {"method": f"midrib_{mid.method}", "source": "seed 002 §2.2.4", "voxel_m": params.voxel_m, "k": params.k, "bin_m": params.bin_m,
                          **({"blade_from_m": round(blade_from, 4), "petiole_factor": params.petiole_factor, "max_petiole_m": params.max_petiole_m} if params.petiole else {})},
             "max_width_m": {"method": "max_running_median_chord", "slice_m": params.slice_m, "width_estimator": params.width_estimator, "lateral_noise_ratio": params.lateral_noise_ratio, "window_slices": params.petiole_width_window if params.petiole else params.width_window, "margin_offset_m": params.margin_offset_m},
-            "area_m2": _area_provenance(params, ext),
+            "area_m2": {**_area_provenance(params, ext), **({"sheath_strip_m2": round(sheath_area, 8), "sheath_width_fraction": params.sheath_width_fraction} if sheath_area > 0 else {})},
             "area_lxw_m2": {"method": "L_x_W", "source": "seed 001"},
             "area_075lxw_m2": {"method": "0.75_L_x_W", "source": "seed 004 eq. 1"},
             "inclination_deg": {"method": "area_weighted_slice_plane_tilt", "slice_m": params.slice_m},

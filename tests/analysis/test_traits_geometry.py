@@ -185,14 +185,21 @@ def test_extend_down_stem_takes_a_base_at_the_stem_top_down_its_sheath() -> None
     assert kept is dr
     longer, e3 = extend_down_stem(dr, np.zeros(2), 0.003, insertion_z=0.070, stem_top_z=0.088, tolerance_m=0.005)
     assert len(longer.polyline) == 5 and longer.length_m == pytest.approx(dr.length_m + e3) and e3 > 0.019
-    # through leaf_traits: the length grows by the sheath, the area does not
+    # through leaf_traits: the length grows by the sheath, and the area by the strip of blade down
+    # the stem at sheath_width_fraction of the max width (0: length only)
     pts = strip(0.15, 0.02, 70.0, 0.0, 20_000, 0.0003)
     plain = leaf_traits(pts, np.zeros(2), stem_radius_m=0.003)
     z0 = float(plain.base[2])
     down = leaf_traits(pts, np.zeros(2), stem_radius_m=0.003, sheath=(z0 - 0.02, z0))
-    assert down.length_m == pytest.approx(plain.length_m + 0.02, abs=0.003)
-    assert down.area_m2 == pytest.approx(plain.area_m2)
+    added = down.length_m - plain.length_m
+    assert added == pytest.approx(0.02, abs=0.003)
+    assert down.area_m2 == pytest.approx(plain.area_m2 + added * 0.5 * plain.max_width_m, rel=1e-9)
+    assert down.provenance["area_m2"]["sheath_strip_m2"] == pytest.approx(added * 0.5 * plain.max_width_m, abs=1e-8)
+    narrow = leaf_traits(pts, np.zeros(2), LeafParams(sheath_width_fraction=0.0), stem_radius_m=0.003, sheath=(z0 - 0.02, z0))
+    assert narrow.area_m2 == pytest.approx(plain.area_m2) and narrow.length_m == pytest.approx(down.length_m)
     assert down.insertion_height_m == pytest.approx(z0 - 0.02)
+    with pytest.raises(ValueError, match="sheath_width_fraction must be within 0..1"):
+        LeafParams(sheath_width_fraction=1.5)
     off = leaf_traits(pts, np.zeros(2), LeafParams(sheath_tolerance_m=0.0), stem_radius_m=0.003, sheath=(z0 - 0.02, z0))
     assert off.length_m == pytest.approx(plain.length_m)
 
