@@ -1025,7 +1025,7 @@ def _insertion_z(p: np.ndarray, dist: np.ndarray, r: np.ndarray, species: str, e
     ``inner_m``: leaf voxels closer to the stem than this are not used. The stem's own noisy
     fringe beyond a narrow shell (``Stem.fit_band_m`` > 0, :func:`_refine_rings`) goes back to the
     leaf it touches with the margin's points and runs down the stem below the node: counted, it
-    read the D435i turntable insertions 5-14 mm low (median |error| 1.4 -> 2.2 mm)."""
+    read the D435i turntable insertions 5-14 mm low (median |error| 1.4 -> 2.2 mm; skipped, 1.8 mm)."""
     j = int(np.argmin(dist))
     z_near = float(p[j, 2])
     if species != "maize":
