@@ -27,7 +27,9 @@ separately as ``row-overlap/...``: a stress case beyond both papers' conditions.
 adds the seedling row's own plants (same seed) scanned as seed 004 did: a Kinect v2 0.94 m up, 45
 deg down, on the side of a platform that drives the row there and back so the camera sees it from
 both sides, the two passes merged in the total station's frame (``row-2sided/...``): what a
-top-down pass cannot see under the neighbours' leaves. noise_scale 1.
+top-down pass cannot see under the neighbours' leaves. noise_scale 1. ``--seed-offset K`` runs the
+same plan on other plants (every simulator seed + K): a held-out check that a change tuned on the
+default seeds holds elsewhere.
 Turntable cameras are raised for plants taller than the default mount frames (``_framing_height``),
 as an operator would; the analysis reports a cut-off plant as ``partial`` (reconstruct/framing.py).
 
@@ -86,21 +88,26 @@ TWO_SIDED_RIG = {"height_m": 0.94, "tilt_deg": 45.0, "distance_m": 0.6, "passes"
 
 
 def cases(n_maize: int, n_beets: int, n_row: int, sensors: tuple[str, ...], n_row_overlap: int = 0,
-          n_row_sides: int = 0) -> list[dict[str, Any]]:
-    """The benchmark plan: turntable plants across growth stages per sensor, plus the rows (module doc)."""
+          n_row_sides: int = 0, seed_offset: int = 0) -> list[dict[str, Any]]:
+    """The benchmark plan: turntable plants across growth stages per sensor, plus the rows (module doc).
+
+    ``seed_offset`` moves every simulator seed by that much: the same growth stages and rigs on
+    plants no setting was tuned on (``--seed-offset 20``: turntable maize from seed 120, the rows at
+    320/321), to check that a change's gain is not the benchmark plants' own."""
     out = []
+    k = int(seed_offset)
     for sensor in sensors:
         for i in range(n_maize):
-            out.append({"rig": "turntable", "sensor": sensor, "species": "maize", "leaves": 3 + i % 8, "seed": 100 + i})
+            out.append({"rig": "turntable", "sensor": sensor, "species": "maize", "leaves": 3 + i % 8, "seed": 100 + i + k})
         for i in range(n_beets):
-            out.append({"rig": "turntable", "sensor": sensor, "species": "sugar_beet", "leaves": 6 + 2 * i, "seed": 200 + i})
+            out.append({"rig": "turntable", "sensor": sensor, "species": "sugar_beet", "leaves": 6 + 2 * i, "seed": 200 + i + k})
     if n_row:  # seedlings (seed 003 §4, seed 004 §2.2 V1-V4): 3-5 leaves
-        out.append({"rig": "row", "sensor": "d435i", "species": "maize", "leaves": [3 + i % 3 for i in range(n_row)], "seed": 301})
+        out.append({"rig": "row", "sensor": "d435i", "species": "maize", "leaves": [3 + i % 3 for i in range(n_row)], "seed": 301 + k})
     if n_row_overlap:  # 3-8 leaves at the same spacing: interpenetrating canopies
-        out.append({"rig": "row", "sensor": "d435i", "species": "maize", "leaves": [3 + i % 6 for i in range(n_row_overlap)], "seed": 300,
+        out.append({"rig": "row", "sensor": "d435i", "species": "maize", "leaves": [3 + i % 6 for i in range(n_row_overlap)], "seed": 300 + k,
                     "group": "row-overlap"})
     if n_row_sides:  # the seedling row's plants (same seed: same plants, same placement) seen from both sides
-        out.append({"rig": "row", "sensor": "kinect_v2", "species": "maize", "leaves": [3 + i % 3 for i in range(n_row_sides)], "seed": 301,
+        out.append({"rig": "row", "sensor": "kinect_v2", "species": "maize", "leaves": [3 + i % 3 for i in range(n_row_sides)], "seed": 301 + k,
                     "group": "row-2sided", "rig_extra": TWO_SIDED_RIG})
     return out
 
@@ -540,7 +547,8 @@ def print_per_plant(results: list[dict[str, Any]]) -> None:
 
 
 def print_report(summary: dict[str, Any], meta: dict[str, Any]) -> None:
-    print(f"accuracy benchmark — mode {meta['mode']}, {meta['plants']} plants, {meta['elapsed_s']:.0f} s")
+    held = f", seeds + {meta['seed_offset']} (held out)" if meta.get("seed_offset") else ""
+    print(f"accuracy benchmark — mode {meta['mode']}, {meta['plants']} plants{held}, {meta['elapsed_s']:.0f} s")
     for g, s in summary.items():
         if g == "failed":
             continue
@@ -594,12 +602,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--points", type=int, default=300_000, help="points per plant (mesh mode)")
     ap.add_argument("--noise-mm", default="d435i=1.0,kinect_v2=2.0", help="mesh mode: Gaussian noise per sensor")
     ap.add_argument("--work", default=None, help="stores mode: directory for stores and outputs (kept; reused)")
+    ap.add_argument("--seed-offset", type=int, default=0, metavar="K",
+                    help="move every simulator seed by K: the same plan on plants no setting was tuned on (e.g. 20)")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--per-plant", action="store_true", help="also print one diagnostics line per plant (leaf matches, stem diameter)")
     ap.add_argument("--plots", default=None, metavar="DIR", help="write estimate-vs-truth figures (plant_traits.png, leaf_traits.png, leaf_count.png) into DIR")
     a = ap.parse_args(argv)
-    plan = cases(a.maize, a.beets, a.row, tuple(a.sensors.split(",")), a.row_overlap, a.row_sides)
+    if a.seed_offset < 0:
+        ap.error(f"--seed-offset must be >= 0, got {a.seed_offset}")
+    plan = cases(a.maize, a.beets, a.row, tuple(a.sensors.split(",")), a.row_overlap, a.row_sides, a.seed_offset)
     noise = {kv.split("=")[0]: float(kv.split("=")[1]) for kv in a.noise_mm.split(",")}
     t0 = time.perf_counter()
     work = a.work or tempfile.mkdtemp(prefix="phenorig-acc-")
@@ -627,7 +639,8 @@ def main(argv: list[str] | None = None) -> int:
                       f" seed {results[-1]['case']['seed']}: {len(results[-1]['rows'])} plants", file=sys.stderr)
     summary = summarise(results)
     meta = {"mode": a.mode, "views": a.views if a.mode == "stores" else None, "resolution": a.resolution, "plants": sum(len(r["rows"]) for r in results), "elapsed_s": time.perf_counter() - t0,
-            "work": work if a.mode in ("stores", "clouds") else None, "leaf_area": a.leaf_area, "noise_mm": noise if a.mode == "mesh" else None, "noise_scale": 1.0}
+            "work": work if a.mode in ("stores", "clouds") else None, "leaf_area": a.leaf_area, "noise_mm": noise if a.mode == "mesh" else None, "noise_scale": 1.0,
+            "seed_offset": a.seed_offset}
     if a.json:
         print(json.dumps({"meta": meta, "summary": summary, "goals": GOALS}, indent=1, default=float))
     else:

@@ -101,3 +101,25 @@ def test_row_groups_print_the_occlusion_and_sensor_ceilings(capsys: pytest.Captu
     out = capsys.readouterr().out
     assert "occlusion ceiling: the pass saw 100.0 %" in out and "sensor ceiling: its valid depth covered 97.5 %" in out
     assert "median 26 frames (of every 3 looked at), 1 leaves in under 3" in out
+
+
+def test_a_seed_offset_moves_every_case_onto_other_plants(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--seed-offset K keeps the plan (growth stages, rigs, the two-sided row on the nadir row's
+    plants) and moves every simulator seed by K, so no two cases share a store."""
+    base = accuracy.cases(3, 2, 10, ("d435i", "kinect_v2"), 10, 10)
+    held = accuracy.cases(3, 2, 10, ("d435i", "kinect_v2"), 10, 10, seed_offset=20)
+    assert [c["seed"] + 20 for c in base] == [c["seed"] for c in held]
+    assert [c["leaves"] for c in base] == [c["leaves"] for c in held]
+    tags = [accuracy._tag(c) for c in held]
+    assert len(set(tags)) == len(tags) and not set(tags) & {accuracy._tag(c) for c in base}
+    sides = [c for c in held if c.get("group") == "row-2sided"][0]
+    nadir = [c for c in held if c["rig"] == "row" and "group" not in c][0]
+    assert sides["seed"] == nadir["seed"] == 321
+    # a clouds run on a --work without the held-out cases names them (seed 120, not 100)
+    with pytest.raises(SystemExit):
+        accuracy.main(["--mode", "clouds", "--work", str(tmp_path), "--maize", "1", "--beets", "0", "--row", "0",
+                       "--row-overlap", "0", "--row-sides", "0", "--seed-offset", "20"])
+    assert "turntable_d435i_maize_120" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        accuracy.main(["--seed-offset", "-1", "--maize", "0", "--beets", "0", "--row", "0", "--row-overlap", "0", "--row-sides", "0"])
+    assert "--seed-offset must be >= 0" in capsys.readouterr().err
