@@ -155,6 +155,16 @@ class Stem:
     # the stem-diameter fit takes the points up to this far beyond the labelled shell (_refine_rings)
     fit_band_m: float = 0.0
 
+    @property
+    def zone_shell_m(self) -> float:
+        """How far beyond the rings the noisy stem surface reaches: the labels' shell plus the fit
+        band, i.e. the shell before the rings' noise correction (:func:`_refine_rings`). Leaves are
+        clustered, and their insertions read, beyond it: the blade bases it holds keep the leaves
+        apart (cut at the narrower shell, the held-out two-sided row R321_8 lost its leaf 2 to the
+        leaf beside it); the stem label ends at the narrower shell and the rest of it goes back to
+        the leaves with the margin's points."""
+        return self.surface_tolerance_m + self.fit_band_m
+
 
 @dataclass(frozen=True)
 class OrganSegmentation:
@@ -378,7 +388,7 @@ def stem_fit_mask(points: np.ndarray, seg: OrganSegmentation, soil_tolerance_m: 
     if seg.stem.fit_band_m <= 0:
         return mask
     dist, r = _stem_frame(pts, seg.stem)
-    band = (dist < r + seg.stem.surface_tolerance_m + seg.stem.fit_band_m) & (pts[:, 2] <= seg.stem.top_z) & (pts[:, 2] >= soil_tolerance_m)
+    band = (dist < r + seg.stem.zone_shell_m) & (pts[:, 2] <= seg.stem.top_z) & (pts[:, 2] >= soil_tolerance_m)
     return mask | band
 
 
@@ -450,7 +460,7 @@ def _labels_stem_cylinder(v: np.ndarray, above: np.ndarray, stem: Stem, params: 
     on_stem = above & in_stem_z & (dist < r + stem.surface_tolerance_m)
     # leaf bases leave the stem side by side: cluster only beyond a margin around the stem shell and
     # give the points in the margin back to the leaves afterwards (below)
-    zone = above & (v[:, 2] <= stem.top_z + params.stem_margin_m) & (dist < r + stem.surface_tolerance_m + params.stem_margin_m)
+    zone = above & (v[:, 2] <= stem.top_z + params.stem_margin_m) & (dist < r + stem.zone_shell_m + params.stem_margin_m)
     if params.species == "sugar_beet":
         on_stem = above & in_stem_z & (dist < stem.radius_m)
         zone = above & (dist < params.crown_clear_m) & (v[:, 2] < stem.top_z + params.crown_clear_m)
@@ -466,7 +476,7 @@ def _labels_stem_cylinder(v: np.ndarray, above: np.ndarray, stem: Stem, params: 
     young: list[tuple[int, int]] = []  # (label, parent label)
 
     def short_reach(idx: np.ndarray) -> bool:
-        return params.species == "maize" and float(np.max(dist[idx] - r[idx])) - stem.surface_tolerance_m - params.stem_margin_m < params.min_leaf_reach_m
+        return params.species == "maize" and float(np.max(dist[idx] - r[idx])) - stem.zone_shell_m - params.stem_margin_m < params.min_leaf_reach_m
 
     for c in np.unique(comp[comp >= 0]):
         idx = np.flatnonzero(comp == c)
@@ -585,7 +595,7 @@ def _split_cluster(v: np.ndarray, idx: np.ndarray, stem: Stem, params: OrganPara
     if params.species == "sugar_beet":
         near_stem = dist < params.crown_clear_m + 0.02
     else:
-        reach = stem.surface_tolerance_m + params.stem_margin_m + params.attach_reach_m
+        reach = stem.zone_shell_m + params.stem_margin_m + params.attach_reach_m
         near_stem = (dist < r + reach) & (v[idx, 2] <= stem.top_z + reach)
     att = radius_components(v[idx], params.cluster_radius_m, near_stem)
     groups = [np.flatnonzero(att == c) for c in np.unique(att[att >= 0])]
@@ -625,7 +635,7 @@ def _zone_distance(p: np.ndarray, stem: Stem, params: OrganParams) -> np.ndarray
     if params.species == "sugar_beet":
         out_r, out_z = dist - params.crown_clear_m, p[:, 2] - (stem.top_z + params.crown_clear_m)
     else:
-        out_r = dist - (r + stem.surface_tolerance_m + params.stem_margin_m)
+        out_r = dist - (r + stem.zone_shell_m + params.stem_margin_m)
         out_z = p[:, 2] - (stem.top_z + params.stem_margin_m)
     return np.hypot(np.maximum(out_r, 0.0), np.maximum(out_z, 0.0))
 
@@ -1041,9 +1051,9 @@ def _order_leaves(v: np.ndarray, lab: np.ndarray, stem: Stem, species: str = "ma
     ids = [k for k in np.unique(lab) if k >= 2]
     ins = []
     dist, r = _stem_frame(v, stem)
-    # the edge of the stem zone before the rings' correction: the fit band (_insertion_z, inner_m)
-    inner = stem.surface_tolerance_m + stem.fit_band_m if stem.fit_band_m > 0 else -np.inf
-    edge = stem.surface_tolerance_m + stem.fit_band_m + params.stem_margin_m
+    # insertions are read beyond the noisy surface (Stem.zone_shell_m; _insertion_z, inner_m)
+    inner = stem.zone_shell_m if stem.fit_band_m > 0 else -np.inf
+    edge = stem.zone_shell_m + params.stem_margin_m
     for k in ids:
         sel = np.flatnonzero(lab == k)
         ins.append(_insertion_z(v[sel], dist[sel], r[sel], species, edge, params.insertion_band_m, inner))

@@ -85,8 +85,9 @@ def test_the_rings_radius_and_shell_come_from_the_noisy_circle_fit() -> None:
     assert new.radius_m + new.surface_tolerance_m < old.radius_m + old.surface_tolerance_m
     assert new.surface_tolerance_m == pytest.approx(2.5 * 0.002, rel=0.25)
     outer_old = old.slabs[:, 3] + old.surface_tolerance_m
-    outer_new = new.slabs[:, 3] + new.surface_tolerance_m + new.fit_band_m
+    outer_new = new.slabs[:, 3] + new.zone_shell_m
     assert np.allclose(outer_new, outer_old, atol=0.1e-3)
+    assert new.zone_shell_m == pytest.approx(new.surface_tolerance_m + new.fit_band_m) and old.zone_shell_m == old.surface_tolerance_m
 
 
 def test_sugar_beet_crowns_and_the_median_rule_keep_their_shell() -> None:
