@@ -131,9 +131,19 @@ def _pixels(pc: np.ndarray, intr: Any) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
     front = pc[:, 2] > 1e-3
     uv = np.full((len(pc), 2), -1.0)
+    coeffs = np.asarray(intr.coeffs, float) if intr.model != "none" and any(intr.coeffs) else np.zeros(5)
+    k = np.asarray(intr.matrix, float)
+    if front.any() and np.any(coeffs):
+        # the distortion polynomial folds points far outside the field of view back into the image
+        # (1 + k1 r^2 + k2 r^4 turns negative for k2 < 0) and overflows for grazing ones: only points
+        # within the image corners' undistorted radius, plus a tenth, are projected
+        corners = np.array([[0.0, 0.0], [intr.width, 0.0], [0.0, intr.height], [intr.width, intr.height]])
+        und = cv2.undistortPoints(corners.reshape(-1, 1, 2), k, coeffs).reshape(-1, 2)
+        r_lim = 1.1 * float(np.max(np.hypot(und[:, 0], und[:, 1])))
+        z = np.where(front, pc[:, 2], 1.0)
+        front &= np.hypot(pc[:, 0] / z, pc[:, 1] / z) <= r_lim
     if front.any():
-        coeffs = np.asarray(intr.coeffs, float) if intr.model != "none" and any(intr.coeffs) else np.zeros(5)
-        proj, _ = cv2.projectPoints(pc[front].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), np.asarray(intr.matrix, float), coeffs)
+        proj, _ = cv2.projectPoints(pc[front].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), k, coeffs)
         uv[front] = proj.reshape(-1, 2)
     u, v = np.floor(uv[:, 0] + 0.5).astype(np.int64), np.floor(uv[:, 1] + 0.5).astype(np.int64)
     inside = front & (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)

@@ -19,9 +19,10 @@ always) separate Euclidean clusters. So the default ``method="stem_cylinder"``:
    1-4 sectors below the apex, 5-8 above it on 640x480 D435i seedlings, whose stems otherwise ran
    on 3-5 cm into the youngest leaf)
    — sugar beet has a ``crown`` instead: the dome of the beet top at the rosette centre;
-3. points on the stem surface (within ``surface_tolerance_m``) or inside it are stem;
-4. the rest, beyond a small margin around the stem shell, is clustered (Euclidean, seed 001 / seed
-   002); a cluster that still holds several leaves is split by its leaf tips (``split="persistence"``):
+3. points on the stem surface (within ``surface_tolerance_m``; maize: the rings' noise-fitted
+   shell, :func:`_refine_rings`) or inside it are stem;
+4. the rest, beyond a small margin around the noisy stem surface (``Stem.zone_shell_m``), is
+   clustered (Euclidean, seed 001 / seed 002); a cluster that still holds several leaves is split by its leaf tips (``split="persistence"``):
    the geodesic distance over the surface from where the cluster leaves the stem zone grows along
    every leaf to its tip, so each leaf is one maximum that persists (0-dim persistence, ToMATo rule)
    by at least ``tip_persistence_m`` and starts within ``base_reach_m`` of the stem (or, a leaf lying
@@ -324,10 +325,11 @@ def _refine_rings(points: np.ndarray, sl: np.ndarray, params: OrganParams) -> tu
     R301_1/5/9 read 5.2/5.7/5.1 mm against true radii of 3.5/4.9/2.6 mm, and the shell reached 10 mm
     from the axis, taking 3-25 % of the lowest and youngest blades. So the slabs' points are pooled
     in their rings' frame and fitted by the Rice + clutter likelihood (``noisy_circle``); the radii
-    move by ``R - median`` and the shell is ``shell_sigmas`` of the fitted sigma. The shell before
-    this correction is kept as the stem-diameter fit's band (returned third, as the distance beyond
-    the new shell): that fit models the clutter itself, and cut at the narrower shell it loses the
-    Rice tail it needs (turntable D435i maize stem diameter MAPE 7.4 -> 12.2 %)."""
+    move by ``R - median`` and the shell is ``shell_sigmas`` of the fitted sigma: the stem label. The
+    shell before this correction is returned third, as the distance beyond the new one
+    (``Stem.fit_band_m``): the stem-diameter fit takes it (that fit models the clutter itself, and
+    cut at the narrower shell it loses the Rice tail it needs: turntable D435i maize stem diameter
+    MAPE 7.4 -> 12.2 %), and the leaves are clustered beyond it (``Stem.zone_shell_m``)."""
     sl = sl.copy()
     band = 2.0 * params.surface_tolerance_m
     all_res = []

@@ -116,3 +116,25 @@ def test_recorded_follows_the_valid_labelled_pixels(plant):
     assert [r for r, _ in other] == [0.0] * len(full)  # the pixels are another plant's
     twice = recorded([(0, depth, label, plant_idx), (0, depth, label, plant_idx)], [plant], [np.eye(4)], DOWN[None], INTR)[0]
     assert [n for _, n in twice] == [2.0 * n for _, n in full]  # each frame that records a sample counts
+
+
+def test_points_outside_the_field_of_view_do_not_fold_into_the_image():
+    """A Brown k2 < 0 polynomial turns negative past the image (1 - 0.05 r^4 < 0 for r > 2.1):
+    projected as is, a point at 2.2 x the focal length off-axis lands inside the image; it and a
+    grazing point (which overflowed the pixel cast) are outside, a point in view stays in."""
+    import warnings
+
+    from phenorig.sim.visibility import _pixels
+
+    intr = Intrinsics(width=640, height=480, fx=390.0, fy=390.0, ppx=320.0, ppy=240.0,
+                      model="brown_conrady", coeffs=(0.0, -0.05, 0.0, 0.0, 0.0))
+    pc = np.array([[2.21, 0.0, 1.0], [1e6, 1e6, 0.002], [0.2, 0.1, 1.0]])
+    import cv2
+
+    folded, _ = cv2.projectPoints(pc[:1].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), np.array(intr.matrix, float), np.array(intr.coeffs))
+    assert 0 <= folded.ravel()[0] < intr.width  # the polynomial alone puts it in the image
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        u, v, inside = _pixels(pc, intr)
+    assert inside.tolist() == [False, False, True]
+    assert u[2] == pytest.approx(320 + 390 * 0.2 * (1 - 0.05 * 0.05**2), abs=1)
