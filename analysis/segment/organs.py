@@ -334,9 +334,10 @@ def _refine_rings(points: np.ndarray, sl: np.ndarray, params: OrganParams) -> tu
     band = 2.0 * params.surface_tolerance_m
     all_res = []
     z = points[:, 2]
+    # each slab's points relative to its ring centre (only the radii change below)
+    rel = [points[np.abs(z - sl[i, 0]) <= params.slab_m / 2, :2] - sl[i, 1:3] for i in range(len(sl))]
     for i in range(len(sl)):
-        m = np.abs(z - sl[i, 0]) <= params.slab_m / 2
-        res = np.hypot(points[m, 0] - sl[i, 1], points[m, 1] - sl[i, 2]) - sl[i, 3]
+        res = np.hypot(rel[i][:, 0], rel[i][:, 1]) - sl[i, 3]
         res = res[np.abs(res) < band]
         if len(res) >= 6:
             sl[i, 3] += float(np.median(res))
@@ -351,11 +352,7 @@ def _refine_rings(points: np.ndarray, sl: np.ndarray, params: OrganParams) -> tu
     if params.ring_radius != "noisy_circle":
         msg = f"OrganParams.ring_radius {params.ring_radius!r} is unknown; use 'noisy_circle' or 'median'"
         raise SegmentationError(msg)
-    rel = []
-    for i in range(len(sl)):
-        d = points[np.abs(z - sl[i, 0]) <= params.slab_m / 2, :2] - sl[i, 1:3]
-        rel.append(d[np.hypot(d[:, 0], d[:, 1]) < sl[i, 3] + tol])
-    xy = np.vstack(rel)
+    xy = np.vstack([d[np.hypot(d[:, 0], d[:, 1]) < sl[i, 3] + tol] for i, d in enumerate(rel)])
     if len(xy) < params.ring_fit_min_points:
         return sl, tol, 0.0
     if len(xy) > params.ring_fit_max_points:  # four parameters: a few hundred points determine them

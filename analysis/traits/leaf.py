@@ -541,8 +541,8 @@ def leaf_traits(
         p0 = mid.polyline[i0] + (start - i0) * (mid.polyline[min(i0 + 1, len(mid.polyline) - 1)] - mid.polyline[i0])
         mid = Midrib(np.vstack([p0, mid.polyline[i0 + 1 :]]), mid.length_m, mid.method)
     method = area_method(params)
+    first = widths[widths > 0][:2].mean() if (widths > 0).any() else 0.0  # the stem extension's strip width
     if method == "strip":
-        first = widths[widths > 0][:2].mean() if (widths > 0).any() else 0.0
         area = float(np.sum(widths) * (centres[1] - centres[0] if len(centres) > 1 else params.slice_m)) + ext * first + sheath_area
     elif method == "poisson":
         area = poisson_area(thin, params)
@@ -553,7 +553,6 @@ def leaf_traits(
         if blade_from > 0:  # sugar beet: the blade without its petiole, as the truth measures it
             s_all, _, _ = develop(blade_pts, full_poly)
             blade_pts = blade_pts[s_all - ext >= blade_from]
-        first = widths[widths > 0][:2].mean() if (widths > 0).any() else 0.0
         area = surface.mls_area(blade_pts, params.mls) + ext * first + sheath_area
         area = max(area - 2.0 * params.margin_offset_m * mid.length_m, 0.0)  # both margins of the blade
     else:
