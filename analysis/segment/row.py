@@ -343,6 +343,9 @@ def top_down_view(view_poses: list[np.ndarray] | np.ndarray, params: Observabili
 #: the across-blade noise share row widths take off (row_plant_params: none)
 ROW_LATERAL_NOISE_RATIO = 0.0
 
+#: the stray-point trim of a side-viewed row blade's cross-sections (row_plant_params)
+ROW_STRAY_TRIM_SIGMAS = 1.5
+
 #: the height's top under top-down cameras (row_plant_params)
 NADIR_TOP_QUANTILE = 0.999
 
@@ -359,6 +362,11 @@ def row_plant_params(params: Any, view_poses: list[np.ndarray] | np.ndarray | No
       4.5, 2.6 % MAPE; the top-down seedling row's widths 11.8 and 11.3 % (its rays' share was 0.11).
       Before that smoothing, the rows' pose blur (3 mm between frames) widened the blades by about
       what the ray model took off.
+    - Seen from the side, each cross-section's stray points beside the blade are trimmed
+      (``LeafParams.stray_trim_sigmas`` = 2, traits.leaf._trim_strays): two-sided row area per leaf
+      6.67 -> 6.04 % MAPE, the held-out row R321 (``bench/accuracy.py --seed-offset 20``) 11.7 ->
+      10.8 %. Under top-down cameras a low blade is sparse and the trim takes its margins (seedling
+      row widths 11.2 -> 11.7 %, total leaf area 17.5 -> 17.9 %), so it is off there.
     - Under top-down cameras (:func:`top_down_view`), or when the views are unknown, the organ
       segmentation keeps the leaves that do not reach the stem (``OrganParams.detached_leaves``: the
       split gave them to the plant; the canopy hides their bases). Seen from the side the stem is in
@@ -378,7 +386,9 @@ def row_plant_params(params: Any, view_poses: list[np.ndarray] | np.ndarray | No
     if view_poses is None or not len(view_poses):
         return replace(params, organs=replace(params.organs, detached_leaves=True))
     out = replace(params, leaf=replace(params.leaf, lateral_noise_ratio=ROW_LATERAL_NOISE_RATIO))
-    if top_down_view(view_poses):
+    if not top_down_view(view_poses):
+        out = replace(out, leaf=replace(out.leaf, stray_trim_sigmas=ROW_STRAY_TRIM_SIGMAS))
+    else:
         out = replace(out, organs=replace(out.organs, detached_leaves=True), canopy=replace(out.canopy, projected="grid"),
                       height=replace(out.height, top_quantile=NADIR_TOP_QUANTILE))
         if foot_xy is not None:

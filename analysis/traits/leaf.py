@@ -50,6 +50,11 @@ class LeafParams:
     # maize width bias -1.2 % on the benchmark; 2 would read -7.5 %). Row plants take 0: their
     # blurred fringe is stripped by the outlier filters (segment.row.row_plant_params)
     lateral_noise_ratio: float = 1.0
+    # points of a cross-section farther from its centre than half its width plus this many of its
+    # normal scatters are not on the blade (:func:`_trim_strays`); 0: keep them all (turntable
+    # clouds, whose widths take the noise variance off and so need its tails). Row plants take 2
+    # (segment.row.row_plant_params)
+    stray_trim_sigmas: float = 0.0
     max_profile_points: int = 12000  # widths are variances: a random subset of a dense leaf measures the same
     midrib: str = "geodesic"  # or "polynomial" (seed 002)
     polynomial_degree: int = 3
@@ -84,6 +89,9 @@ class LeafParams:
     def __post_init__(self) -> None:
         if not (np.isfinite(self.lateral_noise_ratio) and self.lateral_noise_ratio >= 0):
             msg = f"lateral_noise_ratio must be a finite number >= 0 (1 = isotropic noise), got {self.lateral_noise_ratio}"
+            raise ValueError(msg)
+        if not (np.isfinite(self.stray_trim_sigmas) and self.stray_trim_sigmas >= 0):
+            msg = f"stray_trim_sigmas must be a finite number >= 0 (0 = keep every point), got {self.stray_trim_sigmas}"
             raise ValueError(msg)
         if not 0.0 <= self.sheath_width_fraction <= 1.0:
             msg = f"sheath_width_fraction must be within 0..1 (a share of the blade's max width), got {self.sheath_width_fraction}"
@@ -246,6 +254,8 @@ def width_profile(points: np.ndarray, mid: Midrib, params: LeafParams) -> Profil
         if sel.sum() >= 12:
             # developed lateral coordinate: arc length along the cross-section parabola (cupped blades)
             c2 = np.polyfit(lat, nor, 2)
+            if params.stray_trim_sigmas > 0:
+                lat, nor, c2 = _trim_strays(lat, nor, c2, params.stray_trim_sigmas)
             tt = np.linspace(lat.min(), lat.max(), 33)
             arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(tt), np.diff(np.polyval(c2, tt))))])
             a = np.interp(lat, tt, arc)
@@ -279,6 +289,30 @@ def width_profile(points: np.ndarray, mid: Midrib, params: LeafParams) -> Profil
     half = 0.5 * (edges[:, 1] - edges[:, 0]) * scale[:, None]
     edges = np.stack([mid - half, mid + half], axis=1)
     return Profile(0.5 * (bounds[:-1] + bounds[1:]), widths, chords, tilts, edges)
+
+
+def _trim_strays(lat: np.ndarray, nor: np.ndarray, c2: np.ndarray, sigmas: float, rounds: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Drop a cross-section's points beyond ``W / 2 + sigmas x s`` of its median lateral position
+    (W the width of its spread, s the scatter about its parabola ``c2``) and refit the parabola.
+
+    Why: a row blade's width takes no noise off its spread (``lateral_noise_ratio`` 0), so a stray
+    point beside the blade widens it by its squared distance. On the two-sided benchmark row
+    (clouds mode), 7-14 % of a lowest leaf's points lie more than 4 mm from every true surface,
+    against 3-5 % of a grown leaf's, and its area read +10 to +28 % with its max width within
+    +13 %. They lie in the blade's plane beside it: dropping the points off the parabola (3 MADs
+    along the normal) moved area per leaf 6.67 -> 6.68 % MAPE, this trim at 2 scatters 6.67 ->
+    6.04 % (1.5: 5.85 %, but projected area 2.27 -> 2.82 %; 3: 6.35 %). Under Gaussian noise a
+    blade's own point lies beyond W / 2 + 2 s only in a margin's tail (2.3 %), so the trim takes
+    little of the blade; a turntable's widths take the noise variance off, which needs those tails
+    (D435i maize area per leaf 4.14 -> 4.80 % with the trim), so it is for rows only."""
+    for _ in range(rounds):
+        s = float(np.std(nor - np.polyval(c2, lat)))
+        keep = np.abs(lat - np.median(lat)) <= 0.5 * _spread_width(lat, 0.0, "variance") + sigmas * s
+        if keep.all() or keep.sum() < 12:
+            break
+        lat, nor = lat[keep], nor[keep]
+        c2 = np.polyfit(lat, nor, 2)
+    return lat, nor, c2
 
 
 def _inset_margins(prof: Profile, offset_m: float) -> Profile:
@@ -578,7 +612,7 @@ def leaf_traits(
         provenance={
             "length_m": {"method": f"midrib_{mid.method}", "source": "seed 002 §2.2.4", "voxel_m": params.voxel_m, "k": params.k, "bin_m": params.bin_m,
                          **({"blade_from_m": round(blade_from, 4), "petiole_factor": params.petiole_factor, "max_petiole_m": params.max_petiole_m} if params.petiole else {})},
-            "max_width_m": {"method": "max_running_median_chord", "slice_m": params.slice_m, "width_estimator": params.width_estimator, "lateral_noise_ratio": params.lateral_noise_ratio, "window_slices": params.petiole_width_window if params.petiole else params.width_window, "margin_offset_m": params.margin_offset_m},
+            "max_width_m": {"method": "max_running_median_chord", "slice_m": params.slice_m, "width_estimator": params.width_estimator, "lateral_noise_ratio": params.lateral_noise_ratio, "stray_trim_sigmas": params.stray_trim_sigmas, "window_slices": params.petiole_width_window if params.petiole else params.width_window, "margin_offset_m": params.margin_offset_m},
             "area_m2": {**_area_provenance(params, ext), **({"sheath_strip_m2": round(sheath_area, 8), "sheath_width_fraction": params.sheath_width_fraction} if sheath_area > 0 else {})},
             "area_lxw_m2": {"method": "L_x_W", "source": "seed 001"},
             "area_075lxw_m2": {"method": "0.75_L_x_W", "source": "seed 004 eq. 1"},
@@ -608,7 +642,7 @@ def _area_provenance(params: LeafParams, ext: float) -> dict:
     auto = {"selected_by": "auto (strip for strap leaves, mls for petiolate blades)"} if params.area == "auto" else {}
     if method == "strip":
         return {"method": "strip_integral", "slice_m": params.slice_m, "width_estimator": params.width_estimator,
-                "lateral_noise_ratio": params.lateral_noise_ratio, **auto}
+                "lateral_noise_ratio": params.lateral_noise_ratio, "stray_trim_sigmas": params.stray_trim_sigmas, **auto}
     if method == "poisson":
         return {"method": "poisson_trimmed", "source": "seed 004 §2.4", "depth": params.poisson_depth, "density_quantile": params.poisson_density_quantile, "trim_m": params.poisson_trim_m, **auto}
     return {**surface.provenance(params.mls), "stem_extension_m": round(ext, 5), **auto}

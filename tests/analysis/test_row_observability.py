@@ -96,6 +96,9 @@ def test_row_plants_take_no_noise_off_their_widths():
     nadir = row_plant_params(PlantParams(), track)
     assert nadir.organs.detached_leaves and nadir.height.top_quantile == 0.999  # vertical noise lifts the highest point
     assert two.height.top_quantile == 1.0
+    # seen from the side, the blades' stray points are trimmed; from above a sparse blade's margins would go
+    assert two.leaf.stray_trim_sigmas == 1.5 and nadir.leaf.stray_trim_sigmas == 0.0
+    assert row_plant_params(PlantParams(), None).leaf.stray_trim_sigmas == PlantParams().leaf.stray_trim_sigmas == 0.0
 
 
 def test_row_plants_under_a_top_down_camera_take_the_grid_projected_area():

@@ -155,6 +155,35 @@ def test_lateral_noise_ratio_takes_anisotropic_noise_off_the_width() -> None:
         LeafParams(lateral_noise_ratio=-0.1)
 
 
+def test_stray_trim_drops_points_beside_the_blade_and_keeps_a_clean_blade() -> None:
+    """A 12 mm blade under 1.5 mm of normal noise, with a tenth of its points strewn in its plane up
+    to 12 mm beyond either margin (a row blade's stray fringe, traits.leaf._trim_strays): with no
+    noise taken off (row widths) the strays widen it; the trim at 1.5 scatters reads it within 6 %,
+    and leaves a blade without strays within 3 % of its untrimmed width."""
+    rng = np.random.default_rng(3)
+    n = 20_000
+    s, t = rng.uniform(0, 0.10, n), rng.uniform(-0.006, 0.006, n)
+    tl = np.radians(35.0)
+    clean = np.c_[0.01 + s * np.cos(tl), t, 0.05 + s * np.sin(tl)]
+    normal = np.array([-np.sin(tl), 0.0, np.cos(tl)])
+    clean += np.outer(rng.normal(0, 0.0015, n), normal)
+    k = n // 10
+    side = rng.choice([-1.0, 1.0], k) * rng.uniform(0.006, 0.018, k)
+    ss = rng.uniform(0, 0.10, k)
+    strays = np.c_[0.01 + ss * np.cos(tl), side, 0.05 + ss * np.sin(tl)] + np.outer(rng.normal(0, 0.0015, k), normal)
+    noisy = np.vstack([clean, strays])
+    row = LeafParams(lateral_noise_ratio=0.0)
+    trimmed = LeafParams(lateral_noise_ratio=0.0, stray_trim_sigmas=1.5)
+    assert leaf_traits(noisy, np.zeros(2), row).max_width_m > 0.012 * 1.15
+    assert leaf_traits(noisy, np.zeros(2), trimmed).max_width_m == pytest.approx(0.012, rel=0.06)
+    assert leaf_traits(noisy, np.zeros(2), trimmed).area_m2 < leaf_traits(noisy, np.zeros(2), row).area_m2
+    assert leaf_traits(clean, np.zeros(2), trimmed).max_width_m == pytest.approx(leaf_traits(clean, np.zeros(2), row).max_width_m, rel=0.03)
+    lt = leaf_traits(noisy, np.zeros(2), trimmed)
+    assert lt.provenance["max_width_m"]["stray_trim_sigmas"] == lt.provenance["area_m2"]["stray_trim_sigmas"] == 1.5
+    with pytest.raises(ValueError, match="stray_trim_sigmas"):
+        LeafParams(stray_trim_sigmas=float("nan"))
+
+
 def test_extend_down_stem_takes_a_base_at_the_stem_top_down_its_sheath() -> None:
     """A base at the tracked stem top (the youngest leaf) goes down the stem surface to the
     insertion height; a base below the stem top (an older leaf, on its node) or already at its
