@@ -17,7 +17,8 @@ always) separate Euclidean clusters. So the default ``method="stem_cylinder"``:
    leaves an empty arc (``onesided_sectors`` of 16 sectors holding under 5 % of the slab's points,
    in ``onesided_slabs`` slabs in a row; on the accuracy benchmark's fused stems the empty arc is
    1-4 sectors below the apex, 5-8 above it on 640x480 D435i seedlings, whose stems otherwise ran
-   on 3-5 cm into the youngest leaf)
+   on 3-5 cm into the youngest leaf), unless the ring is seen all round again within ``max_gap_m``
+   above (``round_again_slabs``, :func:`_round_again`: a leaf base hid one side)
    — sugar beet has a ``crown`` instead: the dome of the beet top at the rosette centre;
 3. points on the stem surface (within ``surface_tolerance_m``; maize: the rings' noise-fitted
    shell, :func:`_refine_rings`) or inside it are stem;
@@ -106,6 +107,7 @@ class OrganParams:
     max_gap_m: float = 0.032  # ... unless a ring is seen again within this height: a node's leaf base hides the stem
     onesided_sectors: int = 5  # ... or ends where this many adjacent sectors (of 16) hold < 5 % of a slab's points ...
     onesided_slabs: int = 3  # ... in this many slabs in a row (module doc step 2); 0: off
+    round_again_slabs: int = 2  # ... unless the ring is seen all round again in this many slabs in a row within max_gap_m above (_round_again); 0: off
     cluster_radius_m: float = 0.0035  # Euclidean clustering of the leaf points
     min_leaf_points: int = 40  # on the voxel grid
     min_leaf_extent_m: float = 0.015
@@ -235,6 +237,49 @@ def _empty_arc(rel: np.ndarray, sectors: int = 16, frac: float = 0.05) -> int:
     return best
 
 
+def _stem_ring(ring: tuple[np.ndarray, float, float] | None, centre: np.ndarray, r_cur: float, params: OrganParams) -> bool:
+    """Whether a slab's inner ring continues the stem tracked so far (centre, radius ``r_cur``)."""
+    return (
+        ring is not None
+        and ring[2] >= params.coverage
+        and 0.5 * r_cur <= ring[1] <= 1.15 * r_cur + 0.0005  # stems taper upward; a growing ring is a whorl of leaves
+        and bool(np.linalg.norm(ring[0] - centre) < 0.5 * r_cur + 0.001)
+    )
+
+
+def _round_again(points: np.ndarray, z0: float, centre: np.ndarray, r_cur: float, params: OrganParams) -> float | None:
+    """Bottom of the first of ``params.round_again_slabs`` slabs in a row, within ``max_gap_m``
+    above ``z0``, whose ring is seen all round the axis again (as ``track_stem`` accepts a ring,
+    with no empty arc of ``onesided_sectors``); None when there is none.
+
+    Why: a one-sided run is the youngest blade beside the axis above the apex only if the stem is
+    not seen round again above it. Seen from two sides of a row, a leaf base can hide one side of a
+    seedling's stem over 1-2 cm below a node (held-out two-sided row R321_9: empty arcs of 6-8
+    sectors at 15-31 mm, 1-4 at 31-47 mm up to its apex; the stem ended at 19 mm for a true 40 and
+    its 2nd leaf's base went to the 3rd). Above the apex the blade stays one-sided (8-11 sectors)."""
+    if params.round_again_slabs <= 0:
+        return None
+    z = points[:, 2]
+    reach = 1.6 * r_cur + 0.003
+    run, first = 0, None
+    zb = z0
+    while zb < z0 + params.max_gap_m:
+        sel = (z >= zb) & (z < zb + params.slab_m)
+        ring = _inner_ring(points[sel, :2], centre, reach)
+        rel = points[sel, :2] - centre
+        rel = rel[np.hypot(rel[:, 0], rel[:, 1]) < reach]
+        round_ = _stem_ring(ring, centre, r_cur, params) and len(rel) >= 16 and _empty_arc(rel) < params.onesided_sectors
+        if round_:
+            first = zb if run == 0 else first
+            run += 1
+            if run >= params.round_again_slabs:
+                return first
+        else:
+            run = 0
+        zb += params.slab_m
+    return None
+
+
 def track_stem(points: np.ndarray, params: OrganParams) -> Stem:
     """Find the stem foot above the soil and follow the stem ring upward (module doc step 2)."""
     z = points[:, 2]
@@ -278,12 +323,7 @@ def track_stem(points: np.ndarray, params: OrganParams) -> Stem:
         sel = (z >= zb) & (z < zb + params.slab_m)
         reach = 1.6 * r_cur + 0.003
         ring = _inner_ring(points[sel, :2], centre, reach)
-        ok = (
-            ring is not None
-            and ring[2] >= params.coverage
-            and 0.5 * r_cur <= ring[1] <= 1.15 * r_cur + 0.0005  # stems taper upward; a growing ring is a whorl of leaves
-            and np.linalg.norm(ring[0] - centre) < 0.5 * r_cur + 0.001
-        )
+        ok = _stem_ring(ring, centre, r_cur, params)
         if ok and params.onesided_slabs > 0:
             # a ring beside the axis, not round it: the youngest blade above the apex (module doc
             # step 2); slabs without a ring (a node's leaf base) neither extend nor break the run
@@ -291,10 +331,15 @@ def track_stem(points: np.ndarray, params: OrganParams) -> Stem:
             rel = rel[np.hypot(rel[:, 0], rel[:, 1]) < reach]
             if len(rel) >= 16 and _empty_arc(rel) >= params.onesided_sectors:
                 onesided.append(len(slabs))
-                if len(onesided) >= params.onesided_slabs:  # the stem ended below the run
+                if len(onesided) >= params.onesided_slabs:
                     del slabs[onesided[0]:]
-                    top = slabs[-1][0] + params.slab_m / 2 if slabs else lo + params.slab_m
-                    break
+                    resume = _round_again(points, zb + params.slab_m, centre, r_cur, params)
+                    if resume is None:  # the stem ended below the run
+                        top = slabs[-1][0] + params.slab_m / 2 if slabs else lo + params.slab_m
+                        break
+                    # one side hidden (a leaf base), not a blade beside the axis: the stem goes on
+                    onesided, zb = [], resume
+                    continue
             else:
                 onesided = []
         if ok:

@@ -54,3 +54,25 @@ def test_stem_ends_at_the_apex_not_up_the_youngest_blade() -> None:
     st = track_stem(pts, OrganParams(species="maize"))
     assert without.top_z > 0.08  # the ring test alone follows the blade
     assert 0.039 <= st.top_z <= 0.05
+
+
+def test_a_stem_hidden_on_one_side_below_a_node_goes_on_to_its_apex() -> None:
+    """A 4 mm stem up to 4.4 cm with a 130 deg arc not seen from 1.5 to 3.1 cm (a leaf base hiding
+    it from a two-sided row's views; held-out row R321_9: rings seen in 56-62 % of the sectors, with
+    empty arcs of 6-8 sectors) and whose youngest blade leaves the apex cupped on one side: the
+    one-sided run below the node is not the apex, because the stem is seen all round again above
+    it; the blade above the apex still ends it."""
+    rng = np.random.default_rng(4)
+    stem = cylinder(0.004, 0.0, 0.044, 12_000, rng)
+    off_axis = np.abs(np.angle(np.exp(1j * (np.arctan2(stem[:, 1], stem[:, 0]) - np.pi))))
+    hidden = (stem[:, 2] > 0.015) & (stem[:, 2] < 0.031) & (off_axis < np.radians(65))
+    stem = stem[~hidden]
+    n = 8_000
+    z, phi = rng.uniform(0.04, 0.10, n), rng.uniform(-np.radians(100), np.radians(100), n)
+    rho = 0.0045 + 0.02 * (z - 0.04) + rng.normal(0, 0.0005, n)
+    blade = np.c_[rho * np.cos(phi), rho * np.sin(phi), z]
+    pts = np.vstack([stem, blade])
+    before = track_stem(pts, OrganParams(species="maize", round_again_slabs=0))
+    st = track_stem(pts, OrganParams(species="maize"))
+    assert before.top_z < 0.025  # ended in the hidden stretch
+    assert 0.040 <= st.top_z <= 0.052
