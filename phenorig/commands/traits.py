@@ -32,6 +32,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="across-blade noise variance / blade-normal noise variance (default 1: a cloud fused from all sides); "
         "a cloud from a top-down camera has less, about 0.1 for a D435i at 1.1 m (docs/traits.md, max_width_m)",
     )
+    parser.add_argument(
+        "--stray-trim-sigmas", type=float, default=0.0, metavar="K",
+        help="drop each leaf cross-section's points beyond half its width plus K of its normal scatter before its width "
+        "(default 0: keep all); 1.5 with --lateral-noise-ratio 0 is what row plants seen from the side get (docs/traits.md, max_width_m)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -41,12 +46,14 @@ def run(args: argparse.Namespace) -> int:
     from phenorig.analysis.session import write_outputs
     from phenorig.analysis.traits.plant import PlantParams, measure_plant
 
-    try:
-        params = replace(PlantParams(), species=args.species)
-        params = replace(params, leaf=replace(params.leaf, lateral_noise_ratio=args.lateral_noise_ratio))
-    except ValueError as e:
-        print(f"error: --lateral-noise-ratio: {e}", file=sys.stderr)
-        return 2
+    params = replace(PlantParams(), species=args.species)
+    for flag, name, value in (("--lateral-noise-ratio", "lateral_noise_ratio", args.lateral_noise_ratio),
+                              ("--stray-trim-sigmas", "stray_trim_sigmas", args.stray_trim_sigmas)):
+        try:
+            params = replace(params, leaf=replace(params.leaf, **{name: value}))
+        except ValueError as e:
+            print(f"error: {flag}: {e}", file=sys.stderr)
+            return 2
     path = Path(args.file)
     loaded = read_cloud(path, units=args.units, up_axis=None if args.up == "auto" else args.up)
     points = np.asarray(loaded.cloud.points, dtype=np.float64)

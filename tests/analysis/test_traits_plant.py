@@ -124,6 +124,20 @@ def test_traits_cli_lateral_noise_ratio(tmp_path: Path, maize5: tuple[np.ndarray
     assert "error: --lateral-noise-ratio: lateral_noise_ratio must be a finite number >= 0" in capsys.readouterr().err
 
 
+def test_traits_cli_stray_trim(tmp_path: Path, maize5: tuple[np.ndarray, dict], capsys: pytest.CaptureFixture[str]) -> None:
+    """A row plant's cloud from a side-looking scanner: the stray trim is passed through to the
+    widths and areas (and recorded); a negative K is refused before the file is read."""
+    pts, _ = maize5
+    f = tmp_path / "plant.xyz"
+    np.savetxt(f, pts[::2], fmt="%.6f")
+    rc = main(["traits", str(f), "--out", str(tmp_path / "a"), "--up", "z", "--lateral-noise-ratio", "0", "--stray-trim-sigmas", "1.5", "--no-preview"])
+    assert rc in (0, 3)
+    leaves = json.loads((tmp_path / "a" / "traits.provenance.json").read_text())["plants"][0]["traits"]["leaves"]
+    assert leaves["max_width_m"]["stray_trim_sigmas"] == leaves["area_m2"]["stray_trim_sigmas"] == 1.5
+    assert main(["traits", str(tmp_path / "missing.xyz"), "--out", str(tmp_path / "b"), "--stray-trim-sigmas", "-1"]) == 2
+    assert "error: --stray-trim-sigmas: stray_trim_sigmas must be a finite number >= 0" in capsys.readouterr().err
+
+
 def test_analyze_a_missing_store_fails_cleanly(tmp_path: Path) -> None:
     res = analyze_session(tmp_path / "nope.zarr", tmp_path / "out", AnalyzeParams())
     assert res.status.startswith("failed")
