@@ -14,6 +14,14 @@ def cylinder(r: float, z0: float, z1: float, n: int, rng: np.random.Generator, n
     return np.c_[rr * np.cos(a), rr * np.sin(a), z]
 
 
+def cupped_blade(z0: float, rho0: float, n: int, rng: np.random.Generator) -> np.ndarray:
+    """The youngest blade leaving the top node at ``z0``: cupped round the axis over 200 deg, on one
+    side of it, slowly leaving it (2 cm out per 10 cm up)."""
+    z, phi = rng.uniform(z0, z0 + 0.06, n), rng.uniform(-np.radians(100), np.radians(100), n)
+    rho = rho0 + 0.02 * (z - z0) + rng.normal(0, 0.0005, n)
+    return np.c_[rho * np.cos(phi), rho * np.sin(phi), z]
+
+
 def test_stem_is_followed_above_a_sheath_that_hides_it() -> None:
     # stem r = 8 mm up to 25 cm; from 15 to 17.5 cm a leaf base wraps it (a sleeve of r = 14 mm, the
     # stem itself not seen there): the ring "grows" over 6 slabs, then the stem is seen again
@@ -45,11 +53,7 @@ def test_stem_ends_at_the_apex_not_up_the_youngest_blade() -> None:
     # fits a ring too (radius and centre pass), but every point lies on one side of the axis
     rng = np.random.default_rng(2)
     stem = cylinder(0.005, 0.0, 0.043, 8_000, rng)
-    n = 8_000
-    z, phi = rng.uniform(0.035, 0.095, n), rng.uniform(-np.radians(100), np.radians(100), n)
-    rho = 0.0055 + 0.02 * (z - 0.035) + rng.normal(0, 0.0005, n)
-    blade = np.c_[rho * np.cos(phi), rho * np.sin(phi), z]
-    pts = np.vstack([stem, blade])
+    pts = np.vstack([stem, cupped_blade(0.035, 0.0055, 8_000, rng)])
     without = track_stem(pts, OrganParams(species="maize", onesided_slabs=0))
     st = track_stem(pts, OrganParams(species="maize"))
     assert without.top_z > 0.08  # the ring test alone follows the blade
@@ -66,12 +70,7 @@ def test_a_stem_hidden_on_one_side_below_a_node_goes_on_to_its_apex() -> None:
     stem = cylinder(0.004, 0.0, 0.044, 12_000, rng)
     off_axis = np.abs(np.angle(np.exp(1j * (np.arctan2(stem[:, 1], stem[:, 0]) - np.pi))))
     hidden = (stem[:, 2] > 0.015) & (stem[:, 2] < 0.031) & (off_axis < np.radians(65))
-    stem = stem[~hidden]
-    n = 8_000
-    z, phi = rng.uniform(0.04, 0.10, n), rng.uniform(-np.radians(100), np.radians(100), n)
-    rho = 0.0045 + 0.02 * (z - 0.04) + rng.normal(0, 0.0005, n)
-    blade = np.c_[rho * np.cos(phi), rho * np.sin(phi), z]
-    pts = np.vstack([stem, blade])
+    pts = np.vstack([stem[~hidden], cupped_blade(0.04, 0.0045, 8_000, rng)])
     before = track_stem(pts, OrganParams(species="maize", round_again_slabs=0))
     st = track_stem(pts, OrganParams(species="maize"))
     assert before.top_z < 0.025  # ended in the hidden stretch
