@@ -363,10 +363,10 @@ def row_plant_params(params: Any, view_poses: list[np.ndarray] | np.ndarray | No
       Before that smoothing, the rows' pose blur (3 mm between frames) widened the blades by about
       what the ray model took off.
     - Seen from the side, each cross-section's stray points beside the blade are trimmed
-      (``LeafParams.stray_trim_sigmas`` = 2, traits.leaf._trim_strays): two-sided row area per leaf
-      6.67 -> 6.04 % MAPE, the held-out row R321 (``bench/accuracy.py --seed-offset 20``) 11.7 ->
-      10.8 %. Under top-down cameras a low blade is sparse and the trim takes its margins (seedling
-      row widths 11.2 -> 11.7 %, total leaf area 17.5 -> 17.9 %), so it is off there.
+      (``LeafParams.stray_trim_sigmas`` = 1.5, traits.leaf._trim_strays): two-sided row area per leaf
+      6.67 -> 5.85 % MAPE (projected area 2.27 -> 2.82 %), the held-out row R321 (``bench/accuracy.py
+      --seed-offset 20``) 11.7 -> 10.4 %. Under top-down cameras a low blade is sparse and the trim takes its margins (at 2:
+      seedling row widths 11.2 -> 11.7 %, total leaf area 17.5 -> 17.9 %), so it is off there.
     - Under top-down cameras (:func:`top_down_view`), or when the views are unknown, the organ
       segmentation keeps the leaves that do not reach the stem (``OrganParams.detached_leaves``: the
       split gave them to the plant; the canopy hides their bases). Seen from the side the stem is in

@@ -52,8 +52,8 @@ class LeafParams:
     lateral_noise_ratio: float = 1.0
     # points of a cross-section farther from its centre than half its width plus this many of its
     # normal scatters are not on the blade (:func:`_trim_strays`); 0: keep them all (turntable
-    # clouds, whose widths take the noise variance off and so need its tails). Row plants take 2
-    # (segment.row.row_plant_params)
+    # clouds, whose widths take the noise variance off and so need its tails). Row plants seen from
+    # the side take 1.5 (segment.row.row_plant_params)
     stray_trim_sigmas: float = 0.0
     max_profile_points: int = 12000  # widths are variances: a random subset of a dense leaf measures the same
     midrib: str = "geodesic"  # or "polynomial" (seed 002)
@@ -300,11 +300,12 @@ def _trim_strays(lat: np.ndarray, nor: np.ndarray, c2: np.ndarray, sigmas: float
     (clouds mode), 7-14 % of a lowest leaf's points lie more than 4 mm from every true surface,
     against 3-5 % of a grown leaf's, and its area read +10 to +28 % with its max width within
     +13 %. They lie in the blade's plane beside it: dropping the points off the parabola (3 MADs
-    along the normal) moved area per leaf 6.67 -> 6.68 % MAPE, this trim at 2 scatters 6.67 ->
-    6.04 % (1.5: 5.85 %, but projected area 2.27 -> 2.82 %; 3: 6.35 %). Under Gaussian noise a
-    blade's own point lies beyond W / 2 + 2 s only in a margin's tail (2.3 %), so the trim takes
-    little of the blade; a turntable's widths take the noise variance off, which needs those tails
-    (D435i maize area per leaf 4.14 -> 4.80 % with the trim), so it is for rows only."""
+    along the normal) moved area per leaf 6.67 -> 6.68 % MAPE, this trim at 1.5 scatters 6.67 ->
+    5.85 % (projected area 2.27 -> 2.82 %; at 2: 6.04 %, 2.5: 6.29 %, 3: 6.35 %). Under Gaussian
+    noise a blade's own point lies beyond W / 2 + 1.5 s only in a margin's tail (6.7 % of the
+    points within s of that margin), so the trim takes little of the blade; a turntable's widths
+    take the noise variance off, which needs those tails (D435i maize area per leaf 4.14 -> 4.80 %
+    with the trim at 2), so it is for rows only."""
     for _ in range(rounds):
         s = float(np.std(nor - np.polyval(c2, lat)))
         keep = np.abs(lat - np.median(lat)) <= 0.5 * _spread_width(lat, 0.0, "variance") + sigmas * s
