@@ -237,6 +237,14 @@ def _empty_arc(rel: np.ndarray, sectors: int = 16, frac: float = 0.05) -> int:
     return best
 
 
+def _arc_about_axis(xy: np.ndarray, centre: np.ndarray, reach: float) -> int | None:
+    """The empty arc (:func:`_empty_arc`) of a slab's points within ``reach`` of the axis, or None
+    when fewer than 16 lie there (too few to tell one-sided from round)."""
+    rel = xy - centre
+    rel = rel[np.hypot(rel[:, 0], rel[:, 1]) < reach]
+    return _empty_arc(rel) if len(rel) >= 16 else None
+
+
 def _stem_ring(ring: tuple[np.ndarray, float, float] | None, centre: np.ndarray, r_cur: float, params: OrganParams) -> bool:
     """Whether a slab's inner ring continues the stem tracked so far (centre, radius ``r_cur``)."""
     return (
@@ -267,10 +275,8 @@ def _round_again(points: np.ndarray, z0: float, centre: np.ndarray, r_cur: float
     while zb < z0 + params.max_gap_m:
         sel = (z >= zb) & (z < zb + params.slab_m)
         ring = _inner_ring(points[sel, :2], centre, reach)
-        rel = points[sel, :2] - centre
-        rel = rel[np.hypot(rel[:, 0], rel[:, 1]) < reach]
-        round_ = _stem_ring(ring, centre, r_cur, params) and len(rel) >= 16 and _empty_arc(rel) < params.onesided_sectors
-        if round_:
+        arc = _arc_about_axis(points[sel, :2], centre, reach) if _stem_ring(ring, centre, r_cur, params) else None
+        if arc is not None and arc < params.onesided_sectors:
             first = zb if run == 0 else first
             run += 1
             if run >= params.round_again_slabs:
@@ -328,9 +334,8 @@ def track_stem(points: np.ndarray, params: OrganParams) -> Stem:
         if ok and params.onesided_slabs > 0:
             # a ring beside the axis, not round it: the youngest blade above the apex (module doc
             # step 2); slabs without a ring (a node's leaf base) neither extend nor break the run
-            rel = points[sel, :2] - centre
-            rel = rel[np.hypot(rel[:, 0], rel[:, 1]) < reach]
-            if len(rel) >= 16 and _empty_arc(rel) >= params.onesided_sectors:
+            arc = _arc_about_axis(points[sel, :2], centre, reach)
+            if arc is not None and arc >= params.onesided_sectors:
                 onesided.append(len(slabs))
                 if len(onesided) >= params.onesided_slabs:
                     del slabs[onesided[0]:]

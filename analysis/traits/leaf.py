@@ -299,13 +299,13 @@ def _trim_strays(lat: np.ndarray, nor: np.ndarray, c2: np.ndarray, sigmas: float
     point beside the blade widens it by its squared distance. On the two-sided benchmark row
     (clouds mode), 7-14 % of a lowest leaf's points lie more than 4 mm from every true surface,
     against 3-5 % of a grown leaf's; the 9 leaves under 10 cm2 read +6 to +28 % in area (7 above
-    +10 %) with their max widths -4 to +18 %. They lie in the blade's plane beside it: dropping the points off the parabola (3 MADs
-    along the normal) moved area per leaf 6.67 -> 6.68 % MAPE, this trim at 1.5 scatters 6.67 ->
-    5.85 % (projected area 2.27 -> 2.82 %; at 2: 6.04 %, 2.5: 6.29 %, 3: 6.35 %). Under Gaussian
-    noise a blade's own point lies beyond W / 2 + 1.5 s only in a margin's tail (6.7 % of the
-    points within s of that margin), so the trim takes little of the blade; a turntable's widths
-    take the noise variance off, which needs those tails (D435i maize area per leaf 4.14 -> 4.80 %
-    with the trim at 2), so it is for rows only."""
+    +10 %) with their max widths -4 to +18 %. They lie in the blade's plane beside it: dropping the
+    points off the parabola (3 MADs along the normal) moved area per leaf 6.67 -> 6.68 % MAPE, this
+    trim at 1.5 scatters 6.67 -> 5.85 % (projected area 2.27 -> 2.82 %; at 2: 6.04 %, 2.5: 6.29 %,
+    3: 6.35 %). Under Gaussian noise a blade's own point lies beyond W / 2 + 1.5 s only in a
+    margin's tail (6.7 % of the points within s of that margin), so the trim takes little of the
+    blade; a turntable's widths take the noise variance off, which needs those tails (D435i maize
+    area per leaf 4.14 -> 4.80 % with the trim at 2), so it is for rows only."""
     for _ in range(rounds):
         s = float(np.std(nor - np.polyval(c2, lat)))
         keep = np.abs(lat - np.median(lat)) <= 0.5 * _spread_width(lat, 0.0, "variance") + sigmas * s
