@@ -445,6 +445,11 @@ class LeafEndParams:
     contact_points: int = 10
     joined_fraction: float = 0.8  # of the piece's points labelled as the neighbour's leaf it touches
     max_fraction: float = 0.5  # an end is the smaller part of the leaf the split cut: at most this x the neighbour's part
+    # a leaf whose midrib turns by more than kink_deg (over kink_arm_m either side), beyond
+    # kink_from of its length, is also tried without the part past the turn (:func:`kinked_end`); 0: off
+    kink_deg: float = 50.0
+    kink_arm_m: float = 0.02
+    kink_from: float = 0.4
 
 
 @dataclass(frozen=True)
@@ -454,6 +459,52 @@ class LeafEnd:
     source: int
     target: int
     indices: np.ndarray
+
+
+def kinked_end(points: np.ndarray, stem_xy: np.ndarray, params: LeafEndParams = LeafEndParams()) -> np.ndarray | None:
+    """Indices of the part of one leaf's ``points`` that lies along its midrib past the midrib's
+    sharpest turn, or None when the midrib turns by at most ``params.kink_deg`` (over
+    ``kink_arm_m`` either side) beyond ``kink_from`` of its length.
+
+    Why: where a long leaf crosses a neighbour's, the split's shortest path to the crossing can run
+    up the neighbour's leaf, and the neighbour's leaf then carries this leaf's tip (held-out
+    two-sided row R321: R321_1's leaf 4 held 3k samples of R321_2's leaf 3, which read -30 %).
+    A blade is a smooth strap, so the midrib of such a fused leaf doubles back where the foreign tip
+    starts: R321_1's leaf 4 turns 61 deg at 0.77 of its length, the ends R321_7 and R321_8 swap 76
+    and 58 deg. No whole leaf of the benchmark's two-sided rows turns more than 38 deg past 0.4 of
+    its length (nearer the base the youngest leaves' sheaths turn 90 deg onto the stem).
+
+    Past the turn lie the foreign tip and this leaf's own end beyond the crossing; the midrib runs
+    on along the foreign tip (the geodesically farthest point), so the piece is the points past the
+    turn whose nearest midrib station is past it. Whose that piece is, :func:`neighbour_leaf_ends`
+    decides as for a whole leaf."""
+    from scipy.spatial import cKDTree
+
+    from phenorig.analysis.traits.leaf import LeafParams, base_point, geodesic_distances, geodesic_midrib
+
+    pts = np.asarray(points, dtype=np.float64)
+    if params.kink_deg <= 0 or len(pts) < 30:
+        return None
+    lp = LeafParams()
+    base = base_point(pts, np.asarray(stem_xy, dtype=np.float64))
+    poly = geodesic_midrib(pts, base, lp).polyline
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))])
+    u = poly - poly[np.searchsorted(s, s - params.kink_arm_m)]
+    v = poly[np.minimum(np.searchsorted(s, s + params.kink_arm_m), len(poly) - 1)] - poly
+    cos = np.einsum("ij,ij->i", u, v) / (np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1) + 1e-12)
+    turn = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    turn[(s < max(params.kink_arm_m, params.kink_from * s[-1])) | (s > s[-1] - params.kink_arm_m)] = 0.0
+    k_turn = int(np.argmax(turn))
+    if turn[k_turn] <= params.kink_deg:
+        return None
+    g = geodesic_distances(pts, base, lp.k)
+    g = np.where(np.isfinite(g), g, 0.0)
+    # the stations are centroids of bins of geodesic distance from the base: the points' distances
+    # scaled to the polyline's arc length say which lie past the turn
+    past = g / max(float(g.max()), 1e-12) * s[-1] > s[k_turn]
+    _, station = cKDTree(poly).query(pts)
+    piece = np.flatnonzero(past & (station > k_turn))
+    return piece if 0 < len(piece) < len(pts) else None
 
 
 def neighbour_leaf_ends(points: np.ndarray, split: RowSplit, labels: list[np.ndarray], organs: list[Any],
@@ -473,11 +524,14 @@ def neighbour_leaf_ends(points: np.ndarray, split: RowSplit, labels: list[np.nda
     own that merely touches b's leaf stays with a: with b it keeps a tip of its own (a persistent
     maximum, organs step 4) and b's count rises. Touching leaves can also fuse into one in the trial,
     so an end must be at most ``max_fraction`` of the leaf it joins (without that, R301_2's whole
-    second leaf, 4694 points, went to R301_1). A plant keeps at least one leaf."""
-    from scipy.spatial import cKDTree
+    second leaf, 4694 points, went to R301_1). A plant keeps at least one leaf.
 
-    from phenorig.analysis.errors import AnalysisError
-    from phenorig.analysis.segment.organs import segment_organs
+    Where two plants' leaves cross, the neighbour's leaf can carry this leaf's tip fused to its own
+    blade, so no whole leaf is the end: a leaf whose midrib turns sharply is also tried with only the
+    part past the turn (:func:`kinked_end`), by the same tests. A plant that gave a piece to another
+    takes none back from it in the same pass (two tips crossing: each trial was made against the
+    other plant as it was)."""
+    from scipy.spatial import cKDTree
 
     pts = np.asarray(points, dtype=np.float64)
     idx = [np.flatnonzero(rp.mask) for rp in split.plants]
@@ -488,39 +542,55 @@ def neighbour_leaf_ends(points: np.ndarray, split: RowSplit, labels: list[np.nda
         leaves = [lab for lab in np.unique(labels[a]) if lab >= 2]
         moved = 0
         for lab in leaves:
-            if moved >= len(leaves) - 1:
-                break
-            piece = ix[labels[a] == lab]
-            lo, hi = pts[piece].min(axis=0) - params.contact_m, pts[piece].max(axis=0) + params.contact_m
-            for b, jx in enumerate(idx):
-                box, tree = boxes[b], trees[b]
-                if b == a or box is None or tree is None or np.any(box[1] < lo) or np.any(box[0] > hi):
-                    continue
-                d, near = tree.query(pts[piece], distance_upper_bound=params.contact_m)
-                touch = np.isfinite(d)
-                if touch.sum() < params.contact_points:
-                    continue
-                touched = labels[b][near[touch]]
-                touched = touched[touched >= 2]
-                if len(touched) < params.contact_points:
-                    continue  # it touches the neighbour's stem or soil, not a leaf
-                leaf_b = int(np.bincount(touched).argmax())
-                if len(piece) > params.max_fraction * np.sum(labels[b] == leaf_b):
-                    continue
-                with_piece = np.union1d(jx, piece)  # the row cloud's order, as the plant is measured
-                try:
-                    trial = segment_organs(pts[with_piece], organs[b])
-                except AnalysisError:
-                    continue
-                if trial.leaf_count != leaf_counts[b]:
-                    continue
-                own = trial.labels[np.searchsorted(with_piece, jx[labels[b] == leaf_b])]
-                own = own[own >= 2]
-                if not len(own):
-                    continue
-                joined = int(np.bincount(own).argmax())
-                if np.mean(trial.labels[np.searchsorted(with_piece, piece)] == joined) >= params.joined_fraction:
-                    out.append(LeafEnd(a, b, piece))
-                    moved += 1
+            whole = ix[labels[a] == lab]
+            pieces = [whole] if moved < len(leaves) - 1 else []
+            past = kinked_end(pts[whole], split.plants[a].foot_xy, params)
+            if past is not None:
+                pieces.append(whole[past])
+            for piece in pieces:
+                if _leaf_end(pts, piece, a, idx, trees, boxes, labels, organs, leaf_counts, params, out):
+                    moved += piece is whole
                     break
     return out
+
+
+def _leaf_end(pts: np.ndarray, piece: np.ndarray, a: int, idx: list[np.ndarray], trees: list[Any], boxes: list[Any],
+              labels: list[np.ndarray], organs: list[Any], leaf_counts: list[int], params: LeafEndParams, out: list[LeafEnd]) -> bool:
+    """:func:`neighbour_leaf_ends`' test of one piece of plant ``a``; appends the move to ``out``."""
+    from phenorig.analysis.errors import AnalysisError
+    from phenorig.analysis.segment.organs import segment_organs
+
+    lo, hi = pts[piece].min(axis=0) - params.contact_m, pts[piece].max(axis=0) + params.contact_m
+    for b, jx in enumerate(idx):
+        box, tree = boxes[b], trees[b]
+        if b == a or box is None or tree is None or np.any(box[1] < lo) or np.any(box[0] > hi):
+            continue
+        if any(e.source == b and e.target == a for e in out):
+            continue  # b already gave a piece to a: two tips crossing, each plant keeps what it holds
+        d, near = tree.query(pts[piece], distance_upper_bound=params.contact_m)
+        touch = np.isfinite(d)
+        if touch.sum() < params.contact_points:
+            continue
+        touched = labels[b][near[touch]]
+        touched = touched[touched >= 2]
+        if len(touched) < params.contact_points:
+            continue  # it touches the neighbour's stem or soil, not a leaf
+        leaf_b = int(np.bincount(touched).argmax())
+        if len(piece) > params.max_fraction * np.sum(labels[b] == leaf_b):
+            continue
+        with_piece = np.union1d(jx, piece)  # the row cloud's order, as the plant is measured
+        try:
+            trial = segment_organs(pts[with_piece], organs[b])
+        except AnalysisError:
+            continue
+        if trial.leaf_count != leaf_counts[b]:
+            continue
+        own = trial.labels[np.searchsorted(with_piece, jx[labels[b] == leaf_b])]
+        own = own[own >= 2]
+        if not len(own):
+            continue
+        joined = int(np.bincount(own).argmax())
+        if np.mean(trial.labels[np.searchsorted(with_piece, piece)] == joined) >= params.joined_fraction:
+            out.append(LeafEnd(a, b, piece))
+            return True
+    return False

@@ -140,9 +140,15 @@ def base_point(points: np.ndarray, stem_xy: np.ndarray) -> int:
     return int(np.argmin(np.linalg.norm(points[:, :2] - stem_xy[None, :], axis=1)))
 
 
+def geodesic_distances(points: np.ndarray, index: int, k: int) -> np.ndarray:
+    """Shortest-path distance over the ``k``-nearest-neighbour graph of ``points`` from point
+    ``index`` to every point (inf where not connected)."""
+    return dijkstra(_graph(points, k), directed=False, indices=index)
+
+
 def geodesic_midrib(points: np.ndarray, base_idx: int, params: LeafParams) -> Midrib:
     """Midrib as the polyline of geodesic-bin centroids from the base to the geodesically farthest point."""
-    g = dijkstra(_graph(points, params.k), directed=False, indices=base_idx)
+    g = geodesic_distances(points, base_idx, params.k)
     ok = np.isfinite(g)
     g = np.where(ok, g, -1.0)
     tip_idx = int(np.argmax(g))

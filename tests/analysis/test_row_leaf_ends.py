@@ -8,7 +8,7 @@ from scipy.spatial import cKDTree
 from test_segment_organs import plant, sample
 
 from phenorig.analysis.segment.organs import leaf_label
-from phenorig.analysis.segment.row import RowPlant, RowSplit
+from phenorig.analysis.segment.row import LeafEndParams, RowPlant, RowSplit, kinked_end
 from phenorig.analysis.session import AnalyzeParams, measure_row
 
 
@@ -76,3 +76,70 @@ def test_a_right_split_stays_as_it_is(two_plants: dict) -> None:
     assert [p.leaf_count for p in plants] == [4, 5]
     assert all((o.mask == r.mask).all() for o, r in zip(out.plants, right.plants, strict=True))
     assert not any("row_split_leaf_ends" in p.provenance for p in plants)
+
+
+def _arc(midrib: np.ndarray) -> np.ndarray:
+    return np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(midrib, axis=0), axis=1))]
+
+
+@pytest.fixture(scope="module")
+def crossing() -> dict:
+    """Plant A's 3rd leaf crosses plant B's 3rd leaf at 0.75 of B's length, A's blade 0.8 along its own
+    length and at 90 deg to B's, as R321_1's leaf 4 crosses R321_2's leaf 3 on the held-out two-sided
+    row; ``end`` is B's blade past the crossing, which the split gives to A."""
+    b, a = plant("maize", 5, 3), plant("maize", 4, 4)
+    lb, la = (next(lf for lf in p.leaves if lf.leaf_index == 3) for p in (b, a))
+    sb, sa = _arc(lb.midrib), _arc(la.midrib)
+    ka = int(np.searchsorted(sa, 0.8 * sa[-1]))
+    cand = np.flatnonzero((sb > 0.55 * sb[-1]) & (sb < 0.9 * sb[-1]))
+    kb = int(cand[np.argmin(np.abs(lb.midrib[cand, 2] - la.midrib[ka, 2]))])
+    d_b = lb.midrib[kb + 1, :2] - lb.midrib[kb - 1, :2]
+    d_a = la.midrib[ka, :2] - la.midrib[ka - 3, :2]
+    th = np.arctan2(d_b[0], -d_b[1]) - np.arctan2(d_a[1], d_a[0])  # A's blade turned to 90 deg from B's
+    rot = np.array([[np.cos(th), -np.sin(th), 0.0], [np.sin(th), np.cos(th), 0.0], [0.0, 0.0, 1.0]])
+    pa, lab_a = sample(a, 30_000, 0.001, 2)
+    pb, lab_b = sample(b, 40_000, 0.001, 1)
+    foot_a = lb.midrib[kb, :2] - (rot @ la.midrib[ka])[:2]
+    pa = pa @ rot.T + np.r_[foot_a, 0.0]
+    _, k = cKDTree(lb.midrib).query(pb)
+    end = (lab_b == leaf_label(3)) & (sb[k] > sb[kb] + 0.003)
+    n_a = len(pa)
+    return {"points": np.vstack([pa, pb]), "n_a": n_a, "end": np.r_[np.zeros(n_a, dtype=bool), end], "foot_a": foot_a,
+            "own": np.r_[lab_a == leaf_label(3), np.zeros(len(pb), dtype=bool)], "lengths": (sa[-1], sb[-1])}
+
+
+def test_a_crossing_leaf_turns_where_the_foreign_tip_starts(crossing: dict) -> None:
+    s = crossing
+    fused = s["own"] | s["end"]
+    piece = kinked_end(s["points"][fused], s["foot_a"])
+    assert piece is not None
+    foreign = s["end"][fused]
+    assert foreign[piece].sum() > 0.8 * foreign.sum()  # most of B's end
+    assert (~foreign[piece]).sum() < 0.1 * (~foreign).sum()  # little of A's own blade
+
+
+def test_a_whole_leaf_does_not_turn() -> None:
+    """No leaf of an intact plant turns more than kink_deg past 0.4 of its length."""
+    for species_seed in ((5, 3), (4, 4), (7, 5)):
+        pts, lab = sample(plant("maize", *species_seed), 60_000, 0.001, 0)
+        for i in range(1, species_seed[0] + 1):
+            assert kinked_end(pts[lab == leaf_label(i)], np.zeros(2)) is None, f"plant {species_seed} leaf {i}"
+    assert kinked_end(np.zeros((10, 3)), np.zeros(2)) is None  # too few points to say
+
+
+def test_a_crossing_leafs_end_goes_back(crossing: dict) -> None:
+    s = crossing
+    a_mask = (np.arange(len(s["points"])) < s["n_a"]) | s["end"]
+    wrong = RowSplit([RowPlant("B", 0, 0.0, np.zeros(2), ~a_mask),
+                      RowPlant("A", 1, float(np.linalg.norm(s["foot_a"])), s["foot_a"], a_mask)],
+                     s["foot_a"] / np.linalg.norm(s["foot_a"]), "stem_geodesic", [])
+    off, before = measure_row(s["points"], wrong, side_views(), AnalyzeParams(leaf_ends=LeafEndParams(kink_deg=0)))
+    assert off.plants[1].mask[s["end"]].all()  # whole-leaf moves alone leave it with A: what the test is about
+    fixed, after = measure_row(s["points"], wrong, side_views(), AnalyzeParams())
+    assert fixed.plants[0].mask[s["end"]].mean() > 0.8
+    assert fixed.plants[1].mask[: s["n_a"]].mean() > 0.95  # A kept its own points
+    assert [p.leaf_count for p in after] == [5, 4]
+    for b_or_a, truth in ((1, s["lengths"][0]), (0, s["lengths"][1])):  # each plant's 3rd leaf, bottom-up
+        err = [abs(p[b_or_a].leaves[2].length_m / truth - 1) for p in (before, after)]
+        assert err[1] < 0.1 < 0.25 < err[0]  # A +32 % and B -37 % before; -8 % and +2 % after
+    assert after[1].provenance["row_split_leaf_ends"]["moved"][0]["leaf_end_to"] == "B"
