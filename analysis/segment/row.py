@@ -446,7 +446,7 @@ class LeafEndParams:
     joined_fraction: float = 0.8  # of the piece's points labelled as the neighbour's leaf it touches
     max_fraction: float = 0.5  # an end is the smaller part of the leaf the split cut: at most this x the neighbour's part
     # a leaf whose midrib turns by more than kink_deg (over kink_arm_m either side), beyond
-    # kink_from of its length, is also tried without the part past the turn (:func:`kinked_end`); 0: off
+    # kink_from of its length, is also tried with only the part past the turn (:func:`kinked_end`); 0: off
     kink_deg: float = 50.0
     kink_arm_m: float = 0.02
     kink_from: float = 0.4
@@ -461,9 +461,9 @@ class LeafEnd:
     indices: np.ndarray
 
 
-def kinked_end(points: np.ndarray, stem_xy: np.ndarray, params: LeafEndParams = LeafEndParams()) -> np.ndarray | None:
-    """Indices of the part of one leaf's ``points`` that lies along its midrib past the midrib's
-    sharpest turn, or None when the midrib turns by at most ``params.kink_deg`` (over
+def kinked_end(points: np.ndarray, stem_xy: np.ndarray, params: LeafEndParams = LeafEndParams()) -> tuple[np.ndarray, float] | None:
+    """(indices, turn in deg) of the part of one leaf's ``points`` that lies along its midrib past
+    the midrib's sharpest turn, or None when the midrib turns by at most ``params.kink_deg`` (over
     ``kink_arm_m`` either side) beyond ``kink_from`` of its length.
 
     Why: where a long leaf crosses a neighbour's, the split's shortest path to the crossing can run
@@ -504,7 +504,7 @@ def kinked_end(points: np.ndarray, stem_xy: np.ndarray, params: LeafEndParams = 
     past = g / max(float(g.max()), 1e-12) * s[-1] > s[k_turn]
     _, station = cKDTree(poly).query(pts)
     piece = np.flatnonzero(past & (station > k_turn))
-    return piece if 0 < len(piece) < len(pts) else None
+    return (piece, float(turn[k_turn])) if 0 < len(piece) < len(pts) else None
 
 
 def neighbour_leaf_ends(points: np.ndarray, split: RowSplit, labels: list[np.ndarray], organs: list[Any],
@@ -527,10 +527,13 @@ def neighbour_leaf_ends(points: np.ndarray, split: RowSplit, labels: list[np.nda
     second leaf, 4694 points, went to R301_1). A plant keeps at least one leaf.
 
     Where two plants' leaves cross, the neighbour's leaf can carry this leaf's tip fused to its own
-    blade, so no whole leaf is the end: a leaf whose midrib turns sharply is also tried with only the
-    part past the turn (:func:`kinked_end`), by the same tests. A plant that gave a piece to another
-    takes none back from it in the same pass (two tips crossing: each trial was made against the
-    other plant as it was)."""
+    blade, so no whole leaf is the end: after the whole leaves, the leaves whose midrib turns sharply
+    are tried with only the part past the turn (:func:`kinked_end`), sharpest turn first, by the same
+    tests but for the size: past the turn the foreign part can be the larger (on the unseen two-sided
+    row of seed offset 60, R361_8's leaf 4 crosses R361_9's leaf 3 and 8.5k of its 17.6k samples
+    went to R361_9, whose leaf read 297 mm). A plant that gave a piece to another takes none back
+    from it (two tips crossing: each trial was made against the other plant as it was; the sharper
+    turn goes first, R361_9's before the 443 points R361_8's own leaf end would have given it)."""
     from scipy.spatial import cKDTree
 
     pts = np.asarray(points, dtype=np.float64)
@@ -538,19 +541,21 @@ def neighbour_leaf_ends(points: np.ndarray, split: RowSplit, labels: list[np.nda
     trees = [cKDTree(pts[ix]) if len(ix) else None for ix in idx]
     boxes = [(pts[ix].min(axis=0), pts[ix].max(axis=0)) if len(ix) else None for ix in idx]
     out: list[LeafEnd] = []
+    kinked: list[tuple[float, int, np.ndarray]] = []  # (turn, plant, piece) of the leaves that stay
     for a, ix in enumerate(idx):
         leaves = [lab for lab in np.unique(labels[a]) if lab >= 2]
         moved = 0
         for lab in leaves:
             whole = ix[labels[a] == lab]
-            pieces = [whole] if moved < len(leaves) - 1 else []
-            past = kinked_end(pts[whole], split.plants[a].foot_xy, params)
-            if past is not None:
-                pieces.append(whole[past])
-            for piece in pieces:
-                if _leaf_end(pts, piece, a, idx, trees, boxes, labels, organs, leaf_counts, params, out):
-                    moved += piece is whole
-                    break
+            if moved < len(leaves) - 1 and _leaf_end(pts, whole, a, idx, trees, boxes, labels, organs, leaf_counts, params, out):
+                moved += 1
+                continue
+            k = kinked_end(pts[whole], split.plants[a].foot_xy, params)
+            if k is not None:
+                kinked.append((k[1], a, whole[k[0]]))
+    unbounded = replace(params, max_fraction=float("inf"))
+    for _, a, piece in sorted(kinked, key=lambda t: -t[0]):
+        _leaf_end(pts, piece, a, idx, trees, boxes, labels, organs, leaf_counts, unbounded, out)
     return out
 
 

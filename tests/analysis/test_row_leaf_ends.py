@@ -111,8 +111,10 @@ def crossing() -> dict:
 def test_a_crossing_leaf_turns_where_the_foreign_tip_starts(crossing: dict) -> None:
     s = crossing
     fused = s["own"] | s["end"]
-    piece = kinked_end(s["points"][fused], s["foot_a"])
-    assert piece is not None
+    k = kinked_end(s["points"][fused], s["foot_a"])
+    assert k is not None
+    piece, turn = k
+    assert turn > LeafEndParams().kink_deg
     foreign = s["end"][fused]
     assert foreign[piece].sum() > 0.8 * foreign.sum()  # most of B's end
     assert (~foreign[piece]).sum() < 0.1 * (~foreign).sum()  # little of A's own blade
