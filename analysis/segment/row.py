@@ -367,6 +367,9 @@ def row_plant_params(params: Any, view_poses: list[np.ndarray] | np.ndarray | No
       6.67 -> 5.85 % MAPE (projected area 2.27 -> 2.82 %), the held-out row R321 (``bench/accuracy.py
       --seed-offset 20``) 11.7 -> 10.4 %. Under top-down cameras a low blade is sparse and the trim takes its margins (at 2:
       seedling row widths 11.2 -> 11.7 %, total leaf area 17.5 -> 17.9 %), so it is off there.
+    - Seen from the side, the 3rd internode of a 4-leaf seedling is reported as not observable
+      (``StemParams.wrapped_internode``, traits.stem module doc: the bases of its two leaves fuse
+      with it; such plants read +20 to +73 % on 10 of 12 over four two-sided rows).
     - Under top-down cameras (:func:`top_down_view`), or when the views are unknown, the organ
       segmentation keeps the leaves that do not reach the stem (``OrganParams.detached_leaves``: the
       split gave them to the plant; the canopy hides their bases). Seen from the side the stem is in
@@ -387,7 +390,8 @@ def row_plant_params(params: Any, view_poses: list[np.ndarray] | np.ndarray | No
         return replace(params, organs=replace(params.organs, detached_leaves=True))
     out = replace(params, leaf=replace(params.leaf, lateral_noise_ratio=ROW_LATERAL_NOISE_RATIO))
     if not top_down_view(view_poses):
-        out = replace(out, leaf=replace(out.leaf, stray_trim_sigmas=ROW_STRAY_TRIM_SIGMAS))
+        out = replace(out, leaf=replace(out.leaf, stray_trim_sigmas=ROW_STRAY_TRIM_SIGMAS),
+                      stem=replace(out.stem, wrapped_internode="unobservable"))
     else:
         out = replace(out, organs=replace(out.organs, detached_leaves=True), canopy=replace(out.canopy, projected="grid"),
                       height=replace(out.height, top_quantile=NADIR_TOP_QUANTILE))

@@ -155,7 +155,7 @@ def _apex_ring(stem_pts: np.ndarray, nodes: list[float], params: StemParams, lea
     R301_6 +14.1 -> +11.9 %, D435i turntable M108 +3.8 -> -0.4 %). The value goes to the hull's
     provenance only; the trait stays NaN with its reason."""
     try:
-        return stem_diameter(stem_pts, nodes, replace(params, apex_internode="fit"), leaf_points=leaf_pts)[0], "apex internode fit (hull only)"
+        return stem_diameter(stem_pts, nodes, replace(params, apex_internode="fit", wrapped_internode="fit"), leaf_points=leaf_pts)[0], "apex internode fit (hull only)"
     except AnalysisError:
         return float("nan"), "tracker rings"
 

@@ -46,6 +46,16 @@ the benchmark's 4-leaf plants read -10 to +16 % through the 640x480 stores while
 leaf's node sat 13-25 mm high (at the tracked stem top), and +2 to +25 % (clouds) once that node
 came down the leaf's sheath to within a few mm of the truth (leaf.extend_down_stem).
 
+The wrapped internode (``wrapped_internode``): on a plant with one leaf more than ``internode``, the
+internode asked for ends at the youngest leaf's node, and the bases of the leaves at both its ends
+rise beside it. Seen from a row's two sides (two passes at 45 deg) the fit cannot tell them from the
+stem: on the two-sided row R301_1's window 88 of the 174 stem-labelled points were its 3rd leaf's
+base, 7.5-12 mm from the axis in 3 of 8 sectors, and the fitted centre sat 3-4 mm towards them.
+Over four such rows (seed offsets 0, 20, 40, 60; clouds mode) the 4-leaf seedlings read +38, +20,
+-7; +25, +6, +21; +73, +62, +22; +55, +31, +30 %, the 5-leaf ones -10 to +17 %. On those rows
+(``segment.row.row_plant_params``) the diameter is therefore reported as not observable; seen
+from all round a turntable the same internodes read -10 to +16 % and are measured.
+
 The youngest internode (``apex_internode``): on a plant with no more leaves than ``internode``, the
 internode asked for has no node above it; it is the apex, wrapped over its whole length by the
 youngest leaf, which rises from its node at 13-30 deg from vertical (sim/plants/maize.py). Labelled
@@ -94,6 +104,9 @@ class StemParams:
     blade_min_patches: int = 30
     narrowest_tolerance_se: float = 1.0  # windows within this many standard errors of the narrowest are kept too (one-SE rule)
     apex_internode: str = "unobservable"  # the internode asked for is the youngest (no node above it): "unobservable" (module doc) or "fit"
+    # the internode asked for ends at the youngest leaf's node (module doc, "wrapped internode"):
+    # "fit", or "unobservable" (set for plants in a row seen from its sides, segment.row.row_plant_params)
+    wrapped_internode: str = "fit"
 
 
 @dataclass(frozen=True)
@@ -311,13 +324,19 @@ def stem_diameter(
     if len(stem_points) < params.min_points:
         msg = f"stem diameter needs at least {params.min_points} stem points, got {len(stem_points)}; the organ segmentation found no stem"
         raise TraitError(msg)
-    if params.apex_internode not in ("unobservable", "fit"):
-        msg = f"StemParams.apex_internode {params.apex_internode!r} is unknown; use 'unobservable' or 'fit'"
-        raise TraitError(msg)
+    for name in ("apex_internode", "wrapped_internode"):
+        if getattr(params, name) not in ("unobservable", "fit"):
+            msg = f"StemParams.{name} {getattr(params, name)!r} is unknown; use 'unobservable' or 'fit'"
+            raise TraitError(msg)
     if params.apex_internode == "unobservable" and len(insertions_z) < params.internode + 1:
         msg = (f"not observable: internode {params.internode} is the plant's youngest ({len(insertions_z)} leaf insertions found, "
                "no node above it) and its stem lies inside the youngest leaf's sheath, within the depth noise of it; "
                "StemParams(apex_internode='fit') measures it anyway (docs/traits.md)")
+        raise NotObservableError(msg)
+    if params.wrapped_internode == "unobservable" and len(insertions_z) == params.internode + 1:
+        msg = (f"not observable: internode {params.internode} ends at the youngest leaf's node ({len(insertions_z)} leaf insertions found) "
+               f"and, seen from the row's sides, its cross-section holds the bases of leaves {params.internode} and {params.internode + 1} "
+               "beside the stem; StemParams(wrapped_internode='fit') measures it anyway (docs/traits.md)")
         raise NotObservableError(msg)
     seg, (lo, hi) = internode_points(stem_points, insertions_z, params)
     if len(seg) < params.min_points:

@@ -99,6 +99,9 @@ def test_row_plants_take_no_noise_off_their_widths():
     # seen from the side, the blades' stray points are trimmed; from above a sparse blade's margins would go
     assert two.leaf.stray_trim_sigmas == 1.5 and nadir.leaf.stray_trim_sigmas == 0.0
     assert row_plant_params(PlantParams(), None).leaf.stray_trim_sigmas == PlantParams().leaf.stray_trim_sigmas == 0.0
+    # seen from the side, a 4-leaf seedling's 3rd internode holds its leaves' bases: not observable
+    assert two.stem.wrapped_internode == "unobservable"
+    assert nadir.stem.wrapped_internode == row_plant_params(PlantParams(), None).stem.wrapped_internode == "fit"
 
 
 def test_row_plants_under_a_top_down_camera_take_the_grid_projected_area():

@@ -146,3 +146,18 @@ def test_the_youngest_internode_is_not_fitted_unless_asked() -> None:
     assert d == pytest.approx(0.006, rel=0.1)
     with pytest.raises(TraitError, match="apex_internode 'fitt' is unknown; use 'unobservable' or 'fit'"):
         stem_diameter(pts, [0.0, 0.005, 0.01], StemParams(apex_internode="fitt"))
+
+
+def test_the_internode_below_the_youngest_node_is_fitted_unless_the_row_says_not() -> None:
+    """A 4-leaf plant's 3rd internode: measured by default (a turntable sees it all round); reported
+    as not observable with ``wrapped_internode="unobservable"``, as side-viewed row plants are."""
+    pts = noisy_stem(0.003, 0.0015, 3000, z1=0.06)
+    nodes = [0.0, 0.01, 0.02, 0.05]
+    d, _ = stem_diameter(pts, nodes)
+    assert d == pytest.approx(0.006, rel=0.1)
+    with pytest.raises(NotObservableError, match="internode 3 ends at the youngest leaf's node .4 leaf insertions found.*wrapped_internode='fit'"):
+        stem_diameter(pts, nodes, StemParams(wrapped_internode="unobservable"))
+    d5, _ = stem_diameter(pts, [*nodes, 0.058], StemParams(wrapped_internode="unobservable"))  # a 5th node above: measured
+    assert d5 == pytest.approx(0.006, rel=0.1)
+    with pytest.raises(TraitError, match="wrapped_internode 'no' is unknown; use 'unobservable' or 'fit'"):
+        stem_diameter(pts, nodes, StemParams(wrapped_internode="no"))
