@@ -50,7 +50,7 @@ The wrapped internode (``wrapped_internode``): on a plant with one leaf more tha
 internode asked for ends at the youngest leaf's node, and the bases of the leaves at both its ends
 rise beside it. Seen from a row's two sides (two passes at 45 deg) the fit cannot tell them from the
 stem: on the two-sided row R301_1's window 88 of the 174 stem-labelled points were its 3rd leaf's
-base, 7.5-12 mm from the axis in 3 of 8 sectors, and the fitted centre sat 3-4 mm towards them.
+base, 7.5-12 mm from the axis in 3 of 8 sectors, and the fitted centre sat 4 mm off the true axis.
 Over four such rows (seed offsets 0, 20, 40, 60; clouds mode) the 4-leaf seedlings read +38, +20,
 -7; +25, +6, +21; +73, +62, +22; +55, +31, +30 %, the 5-leaf ones -10 to +17 %. On those rows
 (``segment.row.row_plant_params``) the diameter is therefore reported as not observable; seen
