@@ -533,11 +533,12 @@ def neighbour_leaf_ends(points: np.ndarray, split: RowSplit, labels: list[np.nda
     Where two plants' leaves cross, the neighbour's leaf can carry this leaf's tip fused to its own
     blade, so no whole leaf is the end: after the whole leaves, the leaves whose midrib turns sharply
     are tried with only the part past the turn (:func:`kinked_end`), sharpest turn first, by the same
-    tests but for the size: past the turn the foreign part can be the larger (on the unseen two-sided
+    tests but for the size: past the turn the foreign part can be the larger (on the two-sided
     row of seed offset 60, R361_8's leaf 4 crosses R361_9's leaf 3 and 8.5k of its 17.6k samples
     went to R361_9, whose leaf read 297 mm). A plant that gave a piece to another takes none back
     from it (two tips crossing: each trial was made against the other plant as it was; the sharper
-    turn goes first, R361_9's before the 443 points R361_8's own leaf end would have given it)."""
+    turn goes first: R361_9's piece, before a 443-point piece of R361_8's leaf that would have gone
+    to R361_9)."""
     from scipy.spatial import cKDTree
 
     pts = np.asarray(points, dtype=np.float64)
