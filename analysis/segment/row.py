@@ -491,7 +491,8 @@ def kinked_end(points: np.ndarray, stem_xy: np.ndarray, params: LeafEndParams = 
         return None
     lp = LeafParams()
     base = base_point(pts, np.asarray(stem_xy, dtype=np.float64))
-    poly = geodesic_midrib(pts, base, lp).polyline
+    g = geodesic_distances(pts, base, lp.k)
+    poly = geodesic_midrib(pts, base, lp, g).polyline
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))])
     u = poly - poly[np.searchsorted(s, s - params.kink_arm_m)]
     v = poly[np.minimum(np.searchsorted(s, s + params.kink_arm_m), len(poly) - 1)] - poly
@@ -501,7 +502,6 @@ def kinked_end(points: np.ndarray, stem_xy: np.ndarray, params: LeafEndParams = 
     k_turn = int(np.argmax(turn))
     if turn[k_turn] <= params.kink_deg:
         return None
-    g = geodesic_distances(pts, base, lp.k)
     g = np.where(np.isfinite(g), g, 0.0)
     # the stations are centroids of bins of geodesic distance from the base: the points' distances
     # scaled to the polyline's arc length say which lie past the turn

@@ -146,9 +146,10 @@ def geodesic_distances(points: np.ndarray, index: int, k: int) -> np.ndarray:
     return dijkstra(_graph(points, k), directed=False, indices=index)
 
 
-def geodesic_midrib(points: np.ndarray, base_idx: int, params: LeafParams) -> Midrib:
-    """Midrib as the polyline of geodesic-bin centroids from the base to the geodesically farthest point."""
-    g = geodesic_distances(points, base_idx, params.k)
+def geodesic_midrib(points: np.ndarray, base_idx: int, params: LeafParams, distances: np.ndarray | None = None) -> Midrib:
+    """Midrib as the polyline of geodesic-bin centroids from the base to the geodesically farthest point.
+    ``distances``: :func:`geodesic_distances` from ``base_idx``, when the caller has them already."""
+    g = geodesic_distances(points, base_idx, params.k) if distances is None else distances
     ok = np.isfinite(g)
     g = np.where(ok, g, -1.0)
     tip_idx = int(np.argmax(g))
