@@ -43,8 +43,10 @@ from phenorig.analysis.reconstruct import platform as plat
 from phenorig.analysis.reconstruct.axis import CharucoBoard, TurntableAxis, calibrate_axis_charuco, estimate_axis_from_data
 from phenorig.analysis.reconstruct.continuous import ContinuousParams
 from phenorig.analysis.reconstruct.framing import FramingParams, check_crop_wall, check_framing
+from phenorig.analysis.reconstruct.freespace import DepthBuffers, FreeSpaceParams, restore_unseen_through
 from phenorig.analysis.reconstruct.registration import Edge, RegistrationParams, deterministic_threads, prepare, register_views
 from phenorig.analysis.reconstruct.turntable import angular_coverage_deg, crop_cylinder, initial_poses, merge
+from phenorig.analysis.segment.row import top_down_view
 from phenorig.analysis.store_io import Session, open_session
 
 COLOR_FILTERS = ("auto", "none", "table1", "g_minus_r", "exg_otsu")
@@ -121,6 +123,10 @@ class ReconstructParams:
     # streams interpolated
     pose_smoothing: plat.PoseSmoothing | None = plat.PoseSmoothing()
     platform_icp: bool = False  # optional: ICP on flat rows slides along the track (see docs)
+    # platform: points the outlier filters dropped go back when no frame saw through them
+    # (reconstruct/freespace.py, FreeSpaceParams()); off by default: its gain on the top-down rows
+    # did not hold on other plants (docs/analysis-reconstruct.md)
+    free_space: FreeSpaceParams | None = None
     platform: dict[str, Any] | None = field(default=None, hash=False)  # overrides config["platform"]
     framing: FramingParams = FramingParams()  # turntable: is the whole plant in view (reconstruct/framing.py)
     threads: int | None = 1  # Open3D threads; 1: bit-identical output run to run (registration.deterministic_threads)
@@ -459,6 +465,7 @@ def _soil_plane(scene: o3d.geometry.PointCloud, params: ReconstructParams, turnt
 def _finish(
     merged: o3d.geometry.PointCloud, params: ReconstructParams, counts: dict[str, int], timer: _Timer,
     report: dict[str, Any], origin: np.ndarray | None, turntable: bool, occluded: o3d.geometry.PointCloud | None = None,
+    free_space: tuple[DepthBuffers, list[np.ndarray]] | None = None,
 ) -> tuple[o3d.geometry.PointCloud, o3d.geometry.PointCloud, Plane, np.ndarray]:
     # level first: soil / pot / plate removal is a cheap height cut afterwards, so the
     # neighbourhood filters only run on the plant's points (a fifth of the scene on a turntable)
@@ -479,10 +486,13 @@ def _finish(
         n_occluded = counts["color_occluded"] = len(q)
         plant = _to_cloud(np.vstack([np.asarray(plant.points), q]), np.vstack([np.asarray(plant.colors), np.full((len(q), 3), OCCLUDED_COLOR)]))
     counts["soil_pot_removed"] = len(plant.points)
+    unfiltered = plant
     plant = statistical_outlier_removal(plant, params.sor_neighbors, params.sor_std_ratio)
     counts["statistical_outlier"] = len(plant.points)
     plant = radius_outlier_removal(plant, params.ror_points, params.ror_radius_m)
     counts["radius_outlier"] = len(plant.points)
+    if free_space is not None and params.free_space is not None and len(plant.points):
+        plant = _restore_free_space(unfiltered, plant, free_space, world2plant, params, counts)
     timer.mark("outliers")
     if turntable:
         plant = remove_background(plant, params.background_tolerance_m, anchor=np.zeros(3), reattach_m=params.background_reattach_m,
@@ -506,6 +516,29 @@ def _finish(
     timer.mark("plant")
     soil = plane.transformed(world2plant)
     return plant, scene, soil, world2plant
+
+
+def _restore_free_space(unfiltered: o3d.geometry.PointCloud, kept: o3d.geometry.PointCloud, free_space: tuple[DepthBuffers, list[np.ndarray]],
+                        world2plant: np.ndarray, params: ReconstructParams, counts: dict[str, int]) -> o3d.geometry.PointCloud:
+    """``kept`` plus the points of ``unfiltered`` the outlier filters dropped that no frame saw
+    through (reconstruct/freespace.py); ``free_space``: the frames' depth buffers and their
+    world -> colour-camera transforms (world: before levelling)."""
+    from scipy.spatial import cKDTree
+
+    buffers, world2cam = free_space
+    pre = np.asarray(unfiltered.points)
+    post = np.asarray(kept.points)
+    d, _ = cKDTree(post).query(pre, distance_upper_bound=1e-7)
+    dropped = np.flatnonzero(~np.isfinite(d))
+    plant2world = np.linalg.inv(world2plant)
+    plant2cam = [T @ plant2world for T in world2cam]
+    back = restore_unseen_through(post, pre[dropped], buffers, plant2cam, params.ror_radius_m, params.free_space)
+    counts["free_space_restored"] = int(back.sum())
+    idx = np.concatenate([np.arange(0), dropped[back]])
+    extra = select(unfiltered, idx)
+    pts = np.vstack([post, np.asarray(extra.points)])
+    cols = np.vstack([np.asarray(kept.colors), np.asarray(extra.colors)]) if kept.has_colors() else None
+    return _to_cloud(pts, cols)
 
 
 #: the colour that marks colour-occluded points between the outlier filters and the colour filter
@@ -675,6 +708,16 @@ def _platform_poses(sess: Session, params: ReconstructParams, report: dict[str, 
     return ks, poses, False
 
 
+def _top_down(poses: list[np.ndarray]) -> bool:
+    """Whether a pass looked straight down (segment.row.top_down_view on its z-up poses): there the
+    lower canopy is seen through gaps in a few frames, and what the outlier filters drop includes
+    those blades. Seen from the side every blade of a row is in a few dozen frames (the two-sided
+    row's leaf samples: a median 79, sim/visibility.py), the filters drop noise, and putting back
+    what no frame saw through read its area per leaf 5.85 -> 7.32 %, projected area 2.82 -> 3.46 %
+    (bench/accuracy.py --mode stores, free_space views="all")."""
+    return top_down_view(poses)
+
+
 def _platform(sess: Session, params: ReconstructParams, report: dict[str, Any], timer: _Timer) -> ReconstructionResult:
     ks, poses, z_up = _platform_poses(sess, params, report)
     timer.mark("poses")
@@ -709,7 +752,12 @@ def _platform(sess: Session, params: ReconstructParams, report: dict[str, Any], 
         poses = [T @ p for p in poses]
     counts["merged_voxel"] = len(merged.points)
     timer.mark("merge")
-    plant, scene, soil, world2plant = _finish(merged, params, counts, timer, report, None, turntable=False, occluded=occluded)
+    fs = None
+    if params.free_space is not None and (params.free_space.views == "all" or _top_down([poses[i] for i in used])):
+        cell = effective_stride(params, sess) * sess.model.color.fx / sess.model.depth.fx
+        fs = (DepthBuffers([np.asarray(clouds[i].points) for i in used], sess.model.color, cell, params.free_space.window),
+              [np.linalg.inv(poses[i]) for i in used])
+    plant, scene, soil, world2plant = _finish(merged, params, counts, timer, report, None, turntable=False, occluded=occluded, free_space=fs)
     report["points"] = counts
     return ReconstructionResult(plant, scene, soil, [world2plant @ poses[i] for i in used], report)
 

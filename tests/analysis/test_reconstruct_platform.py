@@ -11,6 +11,7 @@ import pytest
 
 from phenorig.analysis.errors import PoseStreamError
 from phenorig.analysis.reconstruct import ReconstructParams, reconstruct_session
+from phenorig.analysis.reconstruct.freespace import FreeSpaceParams
 from phenorig.store import SessionWriter
 
 W, H = 320, 240
@@ -38,7 +39,7 @@ def _texture(p, gid):
     return np.where((gid > 0)[:, None], green, soil).astype(np.uint8)
 
 
-def write_row(path, *, pose_streams=True, n=24):
+def write_row(path, *, pose_streams=True, n=24, floating_patch=False):
     scene = _scene()
     fx = 0.5 * W / np.tan(np.radians(69 / 2))
     K = np.array([[fx, 0, W / 2], [0, fx, H / 2], [0, 0, 1.0]])
@@ -72,7 +73,19 @@ def write_row(path, *, pose_streams=True, n=24):
             img = np.zeros((W * H, 3), np.uint8)
             img[ok] = _texture(p[ok], hit["geometry_ids"].numpy().ravel()[ok])
             depth = np.where(ok, np.rint(z / 0.0001), 0).astype(np.uint16).reshape(H, W)
+            if floating_patch and i == n // 2:
+                # a green streak one pixel high floating halfway to the ground in one frame: what
+                # mixed pixels along a leaf edge over the soil look like (too sparse for the radius
+                # filter, dense enough to put back); every other frame sees the soil through it
+                img = img.reshape(H, W, 3)
+                img[H // 2, W // 2 - 7:W // 2 + 8] = (30, 220, 30)
+                depth[H // 2, W // 2 - 7:W // 2 + 8] = int(0.4 / 0.0001)
             cam.append(t_host_ns=t, t_device_ns=t, frame_number=i, color=img.reshape(H, W, 3), depth=depth)
+
+
+def _floating(cloud) -> int:
+    z = np.asarray(cloud.points)[:, 2]
+    return int(((z > 0.3) & (z < 0.5)).sum())  # the boxes stand 0.10-0.16 m, the camera at 0.8 m
 
 
 PARAMS = ReconstructParams(stride=1, output_voxel_m=0.002, ror_radius_m=0.01, platform_icp=False)
@@ -120,6 +133,19 @@ def test_row_from_total_station_and_imu(tmp_path):
     assert rep["poses"]["smoothing"]["reference_window_s"] == 1.5  # the report names the pose windows
     raw = reconstruct_session(path, dataclasses.replace(PARAMS, pose_smoothing=None))
     assert raw.report["poses"]["smoothing"] is None and _heights_ok(raw.cloud, 0.006)
+
+
+def test_points_the_filters_dropped_go_back_only_where_no_frame_saw_through_them(tmp_path):
+    path = tmp_path / "row.zarr"
+    write_row(path, floating_patch=True)
+    res = reconstruct_session(path, dataclasses.replace(PARAMS, free_space=FreeSpaceParams()))  # a top-down pass: it runs
+    assert res.report["points"]["free_space_restored"] >= 1
+    assert _floating(res.cloud) == 0 and _heights_ok(res.cloud, 0.006)
+    # a check that let every frame see through a point would have put the patch back
+    loose = reconstruct_session(path, dataclasses.replace(PARAMS, free_space=FreeSpaceParams(max_violations=10**6)))
+    assert _floating(loose.cloud) >= 4
+    off = reconstruct_session(path, PARAMS)  # the default: off
+    assert "free_space_restored" not in off.report["points"] and _floating(off.cloud) == 0
 
 
 def test_row_without_pose_streams_uses_sift_odometry(tmp_path):
