@@ -120,11 +120,11 @@ def _feet(v: np.ndarray, params: RowParams, expected: int | None = None,
     them, in a gap between found feet about ``k + 1`` spacings wide; those are seeded by the column of
     points above them (:func:`_column_seeds`)."""
     kept = _feet_in_slab(v, params, params.foot_height_m, [])
-    spacing = _nominal_spacing([k[0] for k in kept], direction) if expected is not None else None
+    spacing = _nominal_spacing([k[0] for k in kept], direction, expected) if expected is not None else None
     min_sp = max(params.min_spacing_m, params.spacing_merge * spacing) if spacing else params.min_spacing_m
     if spacing:  # the ground slab again with the spacing rule (a clod beside a foot made one gap short)
         kept = _feet_in_slab(v, params, params.foot_height_m, [], min_spacing=min_sp, direction=direction)
-        spacing = _nominal_spacing([k[0] for k in kept], direction) or spacing
+        spacing = _nominal_spacing([k[0] for k in kept], direction, expected) or spacing
         min_sp = max(params.min_spacing_m, params.spacing_merge * spacing)
     h = params.foot_height_m
     while expected is not None and len(kept) < expected and h < params.max_foot_height_m - 1e-9:
@@ -132,6 +132,9 @@ def _feet(v: np.ndarray, params: RowParams, expected: int | None = None,
         kept = _feet_in_slab(v, params, h, kept, limit=expected, min_spacing=min_sp, direction=direction)
     feet = [k[1] for k in kept]
     virtual = [False] * len(feet)
+    if expected is not None and spacing and len(kept) < expected:
+        # the gaps between all the feet found, not only the ground slab's (_nominal_spacing)
+        spacing = _nominal_spacing([k[0] for k in kept], direction, expected) or spacing
     if params.virtual_feet and expected is not None and spacing and direction is not None and len(kept) < expected:
         for xy in _gap_feet([k[0] for k in kept], direction, spacing, expected - len(kept)):
             d = np.linalg.norm(v[:, :2] - xy[None], axis=1)
@@ -142,13 +145,31 @@ def _feet(v: np.ndarray, params: RowParams, expected: int | None = None,
     return feet, virtual
 
 
-def _nominal_spacing(feet_xy: list[np.ndarray], direction: np.ndarray | None) -> float | None:
-    """Median gap between consecutive feet along the row; None with fewer than 3 feet."""
+def _nominal_spacing(feet_xy: list[np.ndarray], direction: np.ndarray | None, expected: int | None = None) -> float | None:
+    """The row's spacing from the feet found: the median gap between consecutive feet along the
+    row, or, with ``expected`` plants, the span of the feet over ``expected - 1`` gaps when that is
+    smaller; None with fewer than 3 feet.
+
+    When the ground slab shows the stems of every other plant only (under a top-down camera a tall
+    plant's leaves hide its lowest centimetres), every gap is two spacings and so is the median: the
+    held-out overlapping row R320 (seed offset 20) showed 5 of its 10 feet there, a median gap of
+    0.197 m for a sowing of 0.13 m. The spacing rule then rejected the higher feet found 0.13 m from
+    a kept one, and the one plant with no stem in view got no virtual foot: the row fell back to
+    the density clustering, which returned 2 plants. The span over the listed plants' gaps reads
+    the spacing whichever feet are seen. It reads it short when an end plant's foot is missing,
+    which only lowers the rule's threshold."""
     if direction is None or len(feet_xy) < 3:
         return None
     a = np.sort(np.array([np.asarray(f) @ direction for f in feet_xy]))
     gaps = np.diff(a)
-    return float(np.median(gaps)) if len(gaps) else None
+    if not len(gaps):
+        return None
+    med = float(np.median(gaps))
+    if expected is not None and expected > len(a):
+        span = float(a[-1] - a[0]) / (expected - 1)
+        if span > 0:
+            return min(med, span)
+    return med
 
 
 def _gap_feet(feet_xy: list[np.ndarray], direction: np.ndarray, spacing: float, missing: int) -> list[np.ndarray]:

@@ -28,6 +28,21 @@ def test_a_plant_with_no_stem_in_view_gets_a_virtual_foot() -> None:
     assert off.method == "density_bbox" or len(off.plants) != 6 or any("fell back" in q for q in off.problems)
 
 
+def test_the_spacing_comes_from_every_foot_found_not_only_the_ground_slab() -> None:
+    # plants 1, 3 and 5 show their stems only above 3.5 cm, so the ground slab holds the feet of
+    # 0, 2, 4 and 7 (gaps of two and three spacings: 0.26 m); plant 6 shows none below 9 cm
+    pts, owner, xs = row(8)
+    hidden = (np.isin(owner, [1, 3, 5]) & (pts[:, 2] < 0.035)) | ((owner == 6) & (pts[:, 2] < 0.09))
+    pts, owner = pts[~hidden], owner[~hidden]
+    ids = [f"P{i}" for i in range(8)]
+    split = split_row(pts, ids)
+    assert split.method == "stem_geodesic", split.problems
+    assert [p.plant_id for p in split.plants] == ids
+    assert abs(split.plants[6].position_m - xs[6]) < 0.03
+    for p in split.plants:
+        assert np.mean(owner[p.mask] == p.index) > 0.7
+
+
 def test_a_stray_cluster_near_a_foot_is_not_another_plant() -> None:
     pts, owner, xs = row(5)
     rng = np.random.default_rng(7)
