@@ -165,7 +165,7 @@ def analyze_session(store_path: str | Path, out_dir: str | Path, params: Analyze
     if row:
         ids = [str(x) for x in metadata.get("plants", [])] or None
         try:
-            split = split_row(points, ids, params.row)
+            split = split_row(points, ids, params.row, rec.view_poses)
         except AnalysisError as e:
             res.status = f"failed: {e}"
             res.problems.append(str(e))

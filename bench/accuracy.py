@@ -261,7 +261,8 @@ def _row_from_cloud(case: dict[str, Any], ply: Path, sim_dir: Path, params: Any)
     pts = _read_ply_xyz(ply)
     prov = ply.parent / "traits.provenance.json"
     poses = json.loads(prov.read_text()).get("reconstruction", {}).get("view_poses_cam2plant") if prov.exists() else None
-    split, plants = measure_row(pts, split_row(pts, ids), np.asarray(poses or [], float), AnalyzeParams(plant=params))
+    poses = np.asarray(poses or [], float)
+    split, plants = measure_row(pts, split_row(pts, ids, view_poses=poses), poses, AnalyzeParams(plant=params))
     vis = _row_visibility(sim_dir)
     out = []
     for rp, p in zip(split.plants, plants, strict=True):

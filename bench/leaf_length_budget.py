@@ -107,7 +107,7 @@ def row_budgets(case: dict[str, Any], work: Path) -> list[dict[str, Any]]:
     cloud = accuracy._read_ply_xyz(ply)
     prov = json.loads((ply.parent / "traits.provenance.json").read_text())
     poses = np.asarray(prov.get("reconstruction", {}).get("view_poses_cam2plant") or [], float)
-    split, plants = measure_row(cloud, split_row(cloud, ids), poses, AnalyzeParams(plant=PlantParams(species=case["species"])))
+    split, plants = measure_row(cloud, split_row(cloud, ids, view_poses=poses), poses, AnalyzeParams(plant=PlantParams(species=case["species"])))
     n = 20_000
     truth = _truth_samples(models, plant2row, n)
     T = align_row(cloud, split, truth, [truth[i * n:(i + 1) * n] for i in range(len(ids))])

@@ -28,7 +28,9 @@ assigned points from 71 % to 82 %, but the traits get worse: where a taller neig
 over a small plant's axis, that leaf seeds the small plant (height +60 % on one plant). Canopies that
 interpenetrate this much (6-8 leaf maize at 0.13 m) are beyond both papers' rows — seed 003 drove
 over potted seedlings, seed 004 over V1-V4 maize at 0.13 m — and beyond what a top-down cloud can
-separate by geometry alone.
+separate by geometry alone. What is seeded by default, under top-down cameras, is the stem just
+above each foot (:func:`_stem_bridges`, ``stem_bridge_m``): 2 cm up, within the stem's width, which
+joins a foot to its own canopy when the stem's next centimetres are hidden.
 
 :func:`nadir_unobservable` names the traits a top-down view cannot measure for one plant (the stem
 under a closed canopy), so the caller reports them as not observable instead of as a failed
@@ -70,6 +72,10 @@ class RowParams:
     min_plant_points: int = 200
     column_seeds: bool = False  # seed every point above a foot (module doc: more points right, worse traits)
     column_radius_m: float = 0.04  # seed 003's 0.04 m; capped at 0.3 x the distance to the nearest other foot
+    # under top-down cameras (or unknown views) each foot also seeds the points within
+    # stem_bridge_radius_m of its vertical axis up to this above the foot's top (_stem_bridges); 0: off
+    stem_bridge_m: float = 0.02
+    stem_bridge_radius_m: float = 0.015  # a maize stem is <= 25 mm thick (seed 000 Table 3), as ObservabilityParams.radius_m
     detached: str = "base"  # points connected to no foot: "base" per component by its lowest end, "nearest" per point
 
 
@@ -230,6 +236,32 @@ def _column_seeds(v: np.ndarray, feet: list[np.ndarray], foot_xy: np.ndarray, pa
     return out
 
 
+def _stem_bridges(v: np.ndarray, sources: list[np.ndarray], foot_xy: np.ndarray, params: RowParams) -> list[np.ndarray]:
+    """Each source plus the points straight above its foot: within ``stem_bridge_radius_m`` of the
+    foot's vertical axis (and horizontally nearest to that foot), up to ``stem_bridge_m`` above the
+    foot's highest point.
+
+    Under a top-down camera a foot is often a few voxels of stem seen between the leaves, and the
+    next few cm of that stem are hidden: the foot is cut off from its own canopy, which then reaches
+    the graph only through a neighbour's crossing leaves. On the held-out seedling row R321 (seed
+    offset 20) R321_1's foot (13 voxels, 15-21 mm up) lost 1856 of the 1871 points within 2 cm of its
+    axis to R321_2, and with them its whole canopy (hull -99 %, R321_2's +101 %). A stem stands
+    upright, so the points just above its foot are its own: the same 2 cm as the foot slab, and the
+    stem's width. Unlike seeding the whole column (``column_seeds``) it stops below where a
+    neighbour's leaf arches over the axis. Seen from the side the stem is in view and its foot
+    joined to it, and there the bridge moved leaves between plants (held-out two-sided rows,
+    clouds mode: R321 hull 4.39 -> 8.01 %, R361 stem diameter 7.74 -> 14.9 %), so it is for
+    top-down passes only (:func:`split_row`)."""
+    d = np.linalg.norm(v[:, None, :2] - foot_xy[None], axis=2)
+    nearest = d.argmin(axis=1)
+    out = []
+    for i, s in enumerate(sources):
+        top = float(v[s, 2].max())
+        add = np.flatnonzero((nearest == i) & (d[:, i] < params.stem_bridge_radius_m) & (v[:, 2] <= top + params.stem_bridge_m))
+        out.append(np.union1d(s, add))
+    return out
+
+
 def _detached_owner(v: np.ndarray, miss: np.ndarray, foot_xy: np.ndarray, params: RowParams) -> np.ndarray:
     """Owners of the points connected to no foot (in ``miss`` order; module doc)."""
     if params.detached not in ("base", "nearest"):
@@ -270,8 +302,11 @@ def _density_bbox(v: np.ndarray, along: np.ndarray, params: RowParams) -> np.nda
     return lab
 
 
-def split_row(points: np.ndarray, plant_ids: list[str] | None = None, params: RowParams = RowParams()) -> RowSplit:
-    """Split a levelled row cloud (N, 3) into plants ordered along the row (module doc)."""
+def split_row(points: np.ndarray, plant_ids: list[str] | None = None, params: RowParams = RowParams(),
+              view_poses: list[np.ndarray] | np.ndarray | None = None) -> RowSplit:
+    """Split a levelled row cloud (N, 3) into plants ordered along the row (module doc).
+    ``view_poses`` (the reconstruction's cam2row poses) say whether the pass looked down
+    (:func:`top_down_view`); unknown views are taken as top-down."""
     pts = np.asarray(points, dtype=np.float64)
     above = pts[:, 2] >= params.soil_tolerance_m
     if above.sum() < params.min_plant_points:
@@ -297,6 +332,8 @@ def split_row(points: np.ndarray, plant_ids: list[str] | None = None, params: Ro
                 sources = _column_seeds(v, feet, foot_xy, params)
             else:  # virtual feet are columns already (_feet)
                 sources = feet
+            if params.stem_bridge_m > 0 and (view_poses is None or not len(view_poses) or top_down_view(view_poses)):
+                sources = _stem_bridges(v, sources, foot_xy, params)
             if any(virtual):
                 problems.append(f"{sum(virtual)} plant(s) with no stem in view placed by the row's regular spacing")
             lab = geodesic_assign(v, sources, params.graph_radius_m)
