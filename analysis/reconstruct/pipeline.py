@@ -534,8 +534,7 @@ def _restore_free_space(unfiltered: o3d.geometry.PointCloud, kept: o3d.geometry.
     plant2cam = [T @ plant2world for T in world2cam]
     back = restore_unseen_through(post, pre[dropped], buffers, plant2cam, params.ror_radius_m, params.free_space)
     counts["free_space_restored"] = int(back.sum())
-    idx = np.concatenate([np.arange(0), dropped[back]])
-    extra = select(unfiltered, idx)
+    extra = select(unfiltered, dropped[back])
     pts = np.vstack([post, np.asarray(extra.points)])
     cols = np.vstack([np.asarray(kept.colors), np.asarray(extra.colors)]) if kept.has_colors() else None
     return _to_cloud(pts, cols)
