@@ -179,17 +179,62 @@ def _nominal_spacing(feet_xy: list[np.ndarray], direction: np.ndarray | None, ex
 
 
 def _gap_feet(feet_xy: list[np.ndarray], direction: np.ndarray, spacing: float, missing: int) -> list[np.ndarray]:
-    """Positions of up to ``missing`` plants in the gaps between consecutive feet: a gap of about
-    ``k + 1`` nominal spacings holds ``k`` plants, evenly spaced (widest gaps first)."""
+    """Positions of up to ``missing`` plants in the gaps between the feet found, on the row's sowing
+    grid: each foot takes the grid slot its distance from the first foot rounds to, the grid's start
+    and spacing are refitted to them (least squares), and every empty slot between the first and the
+    last foot is a plant, at the grid position along the row and between its neighbours' lateral
+    offsets; widest gaps first.
+
+    Splitting each gap evenly between the two feet around it (the rule before) put a plant where a
+    mislocated neighbour foot moved it: on the seed-offset-40 overlapping row a foot found 5.8 cm from
+    its stem (a low leaf in the raised slab) and one 2.4 cm off made a gap of 2.6 spacings, read as
+    two missing plants, and the one missing plant went 7 cm from its stem, taking its neighbours'
+    canopies (hull +282 %)."""
     xy = np.array(feet_xy, dtype=np.float64)
     xy = xy[np.argsort(xy @ direction)]
+    a = xy @ direction
+    grid = _sowing_grid(a, spacing, len(a) + missing)
+    lateral = np.array([-direction[1], direction[0]])
+    off = xy @ lateral
     cands = []
-    for a, b in zip(xy[:-1], xy[1:], strict=True):
-        k = int(round(float((b - a) @ direction) / spacing)) - 1
-        for j in range(1, k + 1):
-            cands.append((float((b - a) @ direction) / (k + 1), a + (b - a) * j / (k + 1)))
+    for j in range(len(a) - 1):
+        gap = a[j + 1] - a[j]
+        if grid is not None:
+            x0, sp, slot = grid
+            alongs = [x0 + sp * q for q in range(int(slot[j]) + 1, int(slot[j + 1]))]
+        else:  # the feet fit no grid: split the gap evenly
+            k = int(round(float(gap) / spacing)) - 1
+            alongs = [a[j] + gap * q / (k + 1) for q in range(1, k + 1)]
+        for along in alongs:
+            t = (along - a[j]) / gap if gap > 0 else 0.5
+            cands.append((gap, along * direction + (off[j] + t * (off[j + 1] - off[j])) * lateral))
     cands.sort(key=lambda c: -c[0])
     return [c[1] for c in cands[:missing]]
+
+
+def _sowing_grid(a: np.ndarray, spacing: float, expected: int, spread: float = 0.15,
+                 steps: int = 61) -> tuple[float, float, np.ndarray] | None:
+    """The regular grid ``x0 + s * slot`` the sorted along-row positions ``a`` of the feet found
+    fit best: spacings within ``spread`` of ``spacing`` are tried, each foot takes the slot its
+    distance from the first rounds to, the grid is refitted to them by least squares, and the one
+    with the smallest residual whose slots are distinct and fit ``expected`` plants wins; None
+    when none does. The median gap reads short when mislocated feet sit in a gap (0.1245 m on the
+    seed-offset-40 overlapping row, whose span gives 0.1306): rounding from the first foot over
+    nine spacings then put two feet in one slot."""
+    if len(a) < 2:
+        return None
+    best = None
+    A = np.ones((len(a), 2))
+    for s in np.linspace((1 - spread) * spacing, (1 + spread) * spacing, steps):
+        slot = np.round((a - a[0]) / s).astype(np.int64)
+        if len(np.unique(slot)) != len(slot) or slot[-1] > expected - 1:
+            continue
+        A[:, 1] = slot
+        coef, *_ = np.linalg.lstsq(A, a, rcond=None)
+        r = float(np.sum((A @ coef - a) ** 2))
+        if best is None or r < best[0]:
+            best = (r, float(coef[0]), float(coef[1]), slot.copy())
+    return None if best is None else best[1:]
 
 
 def _feet_in_slab(v: np.ndarray, params: RowParams, height: float, kept: list[tuple[np.ndarray, np.ndarray]],

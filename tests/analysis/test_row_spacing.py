@@ -56,3 +56,20 @@ def test_a_stray_cluster_near_a_foot_is_not_another_plant() -> None:
     pos = [p.position_m for p in split.plants]
     assert len(pos) == 5
     np.testing.assert_allclose(pos, xs, atol=0.03)
+
+
+def test_a_missing_plant_goes_on_the_sowing_grid_not_halfway_between_mislocated_feet() -> None:
+    from phenorig.analysis.segment.row import _gap_feet
+
+    # a 0.13 m row of 10 with plant 4 missing; plant 3's foot found 5.8 cm short of its stem (a low
+    # leaf in the raised slab) and plant 5's 2.4 cm long: their gap is 2.6 spacings
+    x = 0.29 + 0.13 * np.arange(10)
+    x[3] -= 0.058
+    x[5] += 0.024
+    feet = [np.array([xi, 0.01]) for i, xi in enumerate(x) if i != 4]
+    got = _gap_feet(feet, np.array([1.0, 0.0]), 0.1245, 1)  # the median gap reads short
+    assert len(got) == 1 and abs(got[0][0] - (0.29 + 0.13 * 4)) < 0.01
+    # with feet that fit no grid (two in one slot) the gap is split evenly, as before
+    odd = [np.array([0.0, 0.0]), np.array([0.02, 0.0]), np.array([0.39, 0.0])]
+    got = _gap_feet(odd, np.array([1.0, 0.0]), 0.13, 2)
+    assert sorted(round(float(g[0]), 3) for g in got) == [0.143, 0.267]
