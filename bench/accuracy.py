@@ -554,7 +554,8 @@ def print_report(summary: dict[str, Any], meta: dict[str, Any]) -> None:
         if g == "failed":
             continue
         print(f"\n[{g}] {s['plants']} plants, {s['leaves_matched']} matched leaves")
-        print(f"  {'trait':<28}{'n':>4}{'R2':>8}{'RMSE':>11}{'MAPE%':>8}{'bias%':>8}  {'goal':<14}{'seed MAPE%':>10}{'ours/seed':>10}  best seed figure")
+        # a space before every number: a failed split's MAPE of thousands of % must not run into the next column
+        print(f"  {'trait':<28}{'n':>4} {'R2':>7} {'RMSE':>10} {'MAPE%':>7} {'bias%':>7}  {'goal':<14}{'seed MAPE%':>10}{'ours/seed':>10}  best seed figure")
         for k in (*PLANT_TRAITS, "length_m", "max_width_m", "area_m2"):
             st = s[k]
             goal = GOALS.get(k, (None, None, ""))
@@ -564,10 +565,10 @@ def print_report(summary: dict[str, Any], meta: dict[str, Any]) -> None:
                 ok = " PASS" if st["mape_pct"] <= goal[0] and (goal[1] is None or st["r2"] >= goal[1]) else " MISS"
             seed = SEED_MAPE.get(k)
             ratio = st["mape_pct"] / seed if seed and st.get("n") else None
-            print(f"  {k:<28}{st.get('n', 0):>4}{_fmt(st.get('r2'), True):>8}{_fmt(st.get('rmse')):>11}{_fmt(st.get('mape_pct'), True):>8}"
-                  f"{_fmt(st.get('bias_pct'), True):>8}  {g_txt + ok:<14}{_fmt(seed, True):>10}{_fmt(ratio, True):>10}  {goal[2]}")
+            print(f"  {k:<28}{st.get('n', 0):>4} {_fmt(st.get('r2'), True):>7} {_fmt(st.get('rmse')):>10} {_fmt(st.get('mape_pct'), True):>7}"
+                  f" {_fmt(st.get('bias_pct'), True):>7}  {g_txt + ok:<14} {_fmt(seed, True):>9} {_fmt(ratio, True):>9}  {goal[2]}")
         lc = s["leaf_count"]
-        print(f"  {'leaf_count exact %':<28}{lc['n']:>4}{'':>8}{'':>11}{_fmt(lc['exact_pct'], True):>8}{'':>8}  >= 95 %{' PASS' if lc['exact_pct'] >= 95 else ' MISS':<7}"
+        print(f"  {'leaf_count exact %':<28}{lc['n']:>4}{'':>8}{'':>11} {_fmt(lc['exact_pct'], True):>7}{'':>8}  >= 95 %{' PASS' if lc['exact_pct'] >= 95 else ' MISS':<7}"
               f"{'':>20}  found {lc['found']} / true {lc['true']}; seed: {GOALS['leaf_count'][2]}")
         for k in ("inclination_deg", "azimuth_deg"):
             st = s[k]
