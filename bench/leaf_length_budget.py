@@ -16,13 +16,15 @@ traits.leaf.extend_down_stem); medians and MAPE per group. Leaves are paired wit
 whose tip is nearest theirs, each true leaf once, in our bottom-up order (accuracy.py's Hungarian
 pairing can pair a few leaves differently, so its MAPE differs a little).
 
-Rows only: the fused row cloud is in the total station's frame, so one rigid ICP of all the true
-meshes onto it (from the row split's per-plant offsets) puts every true midrib within a millimetre
-or two of its leaf; a turntable cloud's frame is turned about the axis per plant instead. The
-models are rebuilt by the simulator from the store's manifest (``sim.writers.simulate_row``), so
-the cached simulations of an earlier ``accuracy.py --mode stores`` run serve as they are.
+A fused row cloud is in the total station's frame, so one rigid ICP of all the true meshes onto it
+(from the row split's per-plant offsets) puts every true midrib within a millimetre or two of its
+leaf. A turntable plant's cloud stands on the same soil and axis as its truth up to a turn about
+the axis, found by ICP from every 15 deg (maize only: a beet blade's length starts at its petiole).
+The models are rebuilt by the simulator from the store's manifest (``sim.writers.simulate_row``,
+``simulate_turntable``), so the cached simulations of an earlier ``accuracy.py --mode stores`` run
+serve as they are.
 
-    .venv/bin/python bench/leaf_length_budget.py --work W [--group row-2sided] [--seed-offset K] [--per-leaf]
+    .venv/bin/python bench/leaf_length_budget.py --work W [--group row-2sided|row|row-overlap|turntable-d435i|turntable-kinect_v2] [--seed-offset K] [--per-leaf]
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ from scipy.spatial import cKDTree
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import accuracy  # noqa: E402  (the benchmark's case plan, tags and readers)
 
-GROUPS = ("row", "row-overlap", "row-2sided")
+GROUPS = ("row", "row-overlap", "row-2sided", "turntable-d435i", "turntable-kinect_v2")
 
 
 def _truth_samples(models: list[Any], plant2row: list[np.ndarray], n: int = 20_000) -> np.ndarray:
@@ -114,20 +116,71 @@ def row_budgets(case: dict[str, Any], work: Path) -> list[dict[str, Any]]:
     out = []
     for rp, p in zip(split.plants, plants, strict=True):
         i = ids.index(rp.plant_id)
-        M = T[:3, :3] @ plant2row[i][:3, :3]
-        t = T[:3, :3] @ plant2row[i][:3, 3] + T[:3, 3]
-        true_leaves = [(g.leaf_index, g.midrib @ M.T + t) for g in models[i].leaves]
-        youngest = max(k for k, _ in true_leaves)
-        taken: set[int] = set()
-        for lf in p.leaves:  # the true leaf whose tip is nearest ours (each taken once)
-            cand = [(np.linalg.norm(lf.tip - mid[-1]), k, mid) for k, mid in true_leaves if k not in taken]
-            if not cand:
-                break
-            _, k, mid = min(cand, key=lambda c: c[0])
-            taken.add(k)
-            b = budget(lf.midrib, lf.length_m, mid)
-            out.append({"plant_id": rp.plant_id, "leaf": k, "youngest": k == youngest, **b})
+        out.extend(_leaf_budgets(rp.plant_id, p.leaves, models[i], T @ plant2row[i]))
     return out
+
+
+def _leaf_budgets(plant_id: str, leaves: list[Any], model: Any, plant2cloud: np.ndarray) -> list[dict[str, Any]]:
+    """Our leaves paired with the true leaf whose tip is nearest theirs (each true leaf once, in
+    our bottom-up order), and each pair's budget; ``plant2cloud`` takes the model into the cloud's frame."""
+    M, t = plant2cloud[:3, :3], plant2cloud[:3, 3]
+    true_leaves = [(g.leaf_index, g.midrib @ M.T + t) for g in model.leaves]
+    youngest = max(k for k, _ in true_leaves)
+    taken: set[int] = set()
+    out = []
+    for lf in leaves:
+        cand = [(np.linalg.norm(lf.tip - mid[-1]), k, mid) for k, mid in true_leaves if k not in taken]
+        if not cand:
+            break
+        _, k, mid = min(cand, key=lambda c: c[0])
+        taken.add(k)
+        out.append({"plant_id": plant_id, "leaf": k, "youngest": k == youngest, **budget(lf.midrib, lf.length_m, mid)})
+    return out
+
+
+def align_turntable(cloud: np.ndarray, truth: np.ndarray, step_deg: float = 15.0) -> np.ndarray:
+    """4x4 taking the plant frame of the truth onto a turntable plant's fused cloud. Both stand on
+    z = 0 with the stem on the z axis, up to a turn about it (the reconstruction's first view sets
+    the azimuth): ICP at 15 mm from every ``step_deg`` turn, the best fit refined at 6 and 3 mm."""
+    import open3d as o3d
+
+    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(truth))
+    dst = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud))
+    best = None
+    for a in np.radians(np.arange(0.0, 360.0, step_deg)):
+        T = np.eye(4)
+        T[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+        r = o3d.pipelines.registration.registration_icp(src, dst, 0.015, T)
+        if best is None or (r.fitness, -r.inlier_rmse) > (best.fitness, -best.inlier_rmse):
+            best = r
+    T = best.transformation
+    for d in (0.006, 0.003):
+        T = o3d.pipelines.registration.registration_icp(src, dst, d, T).transformation
+    return np.asarray(T)
+
+
+def turntable_budgets(case: dict[str, Any], work: Path) -> list[dict[str, Any]]:
+    """Every matched leaf of one turntable case (clouds mode on its fused ``organs.ply``)."""
+    from phenorig.analysis.traits.plant import PlantParams, measure_plant
+    from phenorig.sim.plants.model import sample_triangles
+    from phenorig.sim.spec import parse_spec
+    from phenorig.sim.writers import simulate_turntable
+
+    tag = accuracy._tag(case)
+    sim_dir = work / "sim" / tag
+    ply = next((work / "out" / tag).glob("*/organs.ply"), None)
+    if ply is None or not (sim_dir / "manifest.json").exists():
+        msg = f"{work}: no fused cloud or manifest for {tag}; run bench/accuracy.py --mode stores --work {work} with this plan first"
+        raise SystemExit(msg)
+    raw = json.loads((sim_dir / "manifest.json").read_text())["spec"]
+    if raw["rig"].get("sensor") == "kinect_v2":  # manifests written before SimSpec.to_dict dropped the Kinect's fixed resolution
+        raw["rig"].pop("resolution", None)
+    model = simulate_turntable(parse_spec(raw), 0).model
+    cloud = accuracy._read_ply_xyz(ply)
+    p = measure_plant(cloud, PlantParams(species=case["species"]), plant_id=ply.parent.name)
+    keep = model.labels >= 1
+    truth, _ = sample_triangles(model.vertices, model.triangles[keep], 20_000, np.random.default_rng(0))
+    return _leaf_budgets(ply.parent.name, p.leaves, model, align_turntable(cloud, truth))
 
 
 def summarise(rows: list[dict[str, Any]], small_m: float) -> list[dict[str, Any]]:
@@ -151,14 +204,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--group", default="row-2sided", choices=GROUPS)
     ap.add_argument("--seed-offset", type=int, default=0, help="as given to accuracy.py")
     ap.add_argument("--row-plants", type=int, default=10)
+    ap.add_argument("--maize", type=int, default=20, help="turntable groups: the maize plants of the accuracy.py plan")
     ap.add_argument("--small-mm", type=float, default=90.0, help="leaves shorter than this are 'small' (the lowest leaves)")
     ap.add_argument("--per-leaf", action="store_true")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     n = a.row_plants
-    plan = accuracy.cases(0, 0, n if a.group == "row" else 0, ("d435i", "kinect_v2"), n if a.group == "row-overlap" else 0,
-                          n if a.group == "row-2sided" else 0, a.seed_offset)
-    rows = [r for case in plan for r in row_budgets(case, a.work)]
+    if a.group.startswith("turntable-"):
+        plan = accuracy.cases(a.maize, 0, 0, (a.group.split("-", 1)[1],), 0, 0, a.seed_offset)
+        rows = [r for case in plan for r in turntable_budgets(case, a.work)]
+    else:
+        plan = accuracy.cases(0, 0, n if a.group == "row" else 0, ("d435i", "kinect_v2"), n if a.group == "row-overlap" else 0,
+                              n if a.group == "row-2sided" else 0, a.seed_offset)
+        rows = [r for case in plan for r in row_budgets(case, a.work)]
     summary = summarise(rows, a.small_mm / 1000.0)
     if a.json:
         print(json.dumps({"group": a.group, "seed_offset": a.seed_offset, "summary": summary, **({"leaves": rows} if a.per_leaf else {})}, indent=1))
