@@ -45,7 +45,7 @@ GROUPS = ("row", "row-overlap", "row-2sided", "turntable-d435i", "turntable-kine
 
 
 def _truth_samples(models: list[Any], plant2row: list[np.ndarray], n: int = 20_000) -> np.ndarray:
-    """The true leaf and stem surfaces of every plant, row frame (for the row ICP)."""
+    """The true leaf and stem surfaces of every plant, each moved by its transform (for the ICP)."""
     from phenorig.sim.plants.model import sample_triangles
 
     out = []
@@ -85,24 +85,31 @@ def budget(ours: np.ndarray, ours_length: float, true_midrib: np.ndarray, step_m
             "path_excess_m": float(ours_length - (s1 - s0)), "base_off_m": float(d[0]), "tip_off_m": float(d[1])}
 
 
-def row_budgets(case: dict[str, Any], work: Path) -> list[dict[str, Any]]:
-    """Every matched leaf of one row case (clouds mode on the case's fused ``organs.ply``)."""
-    from phenorig.analysis.segment.row import split_row
-    from phenorig.analysis.session import AnalyzeParams, measure_row
-    from phenorig.analysis.traits.plant import PlantParams
+def _case_inputs(case: dict[str, Any], work: Path) -> tuple[Path, Path, Any]:
+    """A case's simulation folder, its fused ``organs.ply`` and its spec (from the manifest), or an
+    error naming the run that makes them."""
     from phenorig.sim.spec import parse_spec
-    from phenorig.sim.writers import simulate_row
 
     tag = accuracy._tag(case)
     sim_dir = work / "sim" / tag
     ply = next((work / "out" / tag).glob("*/organs.ply"), None)
     if ply is None or not (sim_dir / "manifest.json").exists():
-        msg = f"{work}: no fused row cloud or manifest for {tag}; run bench/accuracy.py --mode stores --work {work} with this plan first"
+        msg = f"{work}: no fused cloud or manifest for {tag}; run bench/accuracy.py --mode stores --work {work} with this plan first"
         raise SystemExit(msg)
     raw = json.loads((sim_dir / "manifest.json").read_text())["spec"]
     if raw["rig"].get("sensor") == "kinect_v2":  # manifests written before SimSpec.to_dict dropped the Kinect's fixed resolution
         raw["rig"].pop("resolution", None)
-    spec = parse_spec(raw)
+    return sim_dir, ply, parse_spec(raw)
+
+
+def row_budgets(case: dict[str, Any], work: Path) -> list[dict[str, Any]]:
+    """Every matched leaf of one row case (clouds mode on the case's fused ``organs.ply``)."""
+    from phenorig.analysis.segment.row import split_row
+    from phenorig.analysis.session import AnalyzeParams, measure_row
+    from phenorig.analysis.traits.plant import PlantParams
+    from phenorig.sim.writers import simulate_row
+
+    sim_dir, ply, spec = _case_inputs(case, work)
     models = simulate_row(spec).models
     ids = [p.id for p in spec.plants]
     plant2row = [np.asarray(json.loads((sim_dir / pid / "truth.json").read_text())["transforms"]["plant2row"], float) for pid in ids]
@@ -162,24 +169,13 @@ def align_turntable(cloud: np.ndarray, truth: np.ndarray, step_deg: float = 15.0
 def turntable_budgets(case: dict[str, Any], work: Path) -> list[dict[str, Any]]:
     """Every matched leaf of one turntable case (clouds mode on its fused ``organs.ply``)."""
     from phenorig.analysis.traits.plant import PlantParams, measure_plant
-    from phenorig.sim.plants.model import sample_triangles
-    from phenorig.sim.spec import parse_spec
     from phenorig.sim.writers import simulate_turntable
 
-    tag = accuracy._tag(case)
-    sim_dir = work / "sim" / tag
-    ply = next((work / "out" / tag).glob("*/organs.ply"), None)
-    if ply is None or not (sim_dir / "manifest.json").exists():
-        msg = f"{work}: no fused cloud or manifest for {tag}; run bench/accuracy.py --mode stores --work {work} with this plan first"
-        raise SystemExit(msg)
-    raw = json.loads((sim_dir / "manifest.json").read_text())["spec"]
-    if raw["rig"].get("sensor") == "kinect_v2":  # manifests written before SimSpec.to_dict dropped the Kinect's fixed resolution
-        raw["rig"].pop("resolution", None)
-    model = simulate_turntable(parse_spec(raw), 0).model
+    _, ply, spec = _case_inputs(case, work)
+    model = simulate_turntable(spec, 0).model
     cloud = accuracy._read_ply_xyz(ply)
     p = measure_plant(cloud, PlantParams(species=case["species"]), plant_id=ply.parent.name)
-    keep = model.labels >= 1
-    truth, _ = sample_triangles(model.vertices, model.triangles[keep], 20_000, np.random.default_rng(0))
+    truth = _truth_samples([model], [np.eye(4)])
     return _leaf_budgets(ply.parent.name, p.leaves, model, align_turntable(cloud, truth))
 
 
