@@ -707,16 +707,6 @@ def _platform_poses(sess: Session, params: ReconstructParams, report: dict[str, 
     return ks, poses, False
 
 
-def _top_down(poses: list[np.ndarray]) -> bool:
-    """Whether a pass looked straight down (segment.row.top_down_view on its z-up poses): there the
-    lower canopy is seen through gaps in a few frames, and what the outlier filters drop includes
-    those blades. Seen from the side every blade of a row is in a few dozen frames (the two-sided
-    row's leaf samples: a median 79, sim/visibility.py), the filters drop noise, and putting back
-    what no frame saw through read its area per leaf 5.85 -> 7.32 %, projected area 2.82 -> 3.46 %
-    (bench/accuracy.py --mode stores, free_space views="all")."""
-    return top_down_view(poses)
-
-
 def _platform(sess: Session, params: ReconstructParams, report: dict[str, Any], timer: _Timer) -> ReconstructionResult:
     ks, poses, z_up = _platform_poses(sess, params, report)
     timer.mark("poses")
@@ -752,7 +742,12 @@ def _platform(sess: Session, params: ReconstructParams, report: dict[str, Any], 
     counts["merged_voxel"] = len(merged.points)
     timer.mark("merge")
     fs = None
-    if params.free_space is not None and (params.free_space.views == "all" or _top_down([poses[i] for i in used])):
+    # top-down passes only by default: there the lower canopy is seen through gaps in a few frames
+    # and what the outlier filters drop includes those blades; seen from the side every blade of a
+    # row is in a few dozen frames (the two-sided row's leaf samples: a median 79, sim/visibility.py),
+    # the filters drop noise, and putting back what no frame saw through read its area per leaf
+    # 5.85 -> 7.32 %, projected area 2.82 -> 3.46 % (bench/accuracy.py --mode stores, views="all")
+    if params.free_space is not None and (params.free_space.views == "all" or top_down_view([poses[i] for i in used])):
         cell = effective_stride(params, sess) * sess.model.color.fx / sess.model.depth.fx
         fs = (DepthBuffers([np.asarray(clouds[i].points) for i in used], sess.model.color, cell, params.free_space.window),
               [np.linalg.inv(poses[i]) for i in used])
