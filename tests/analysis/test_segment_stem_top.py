@@ -75,3 +75,46 @@ def test_a_stem_hidden_on_one_side_below_a_node_goes_on_to_its_apex() -> None:
     st = track_stem(pts, OrganParams(species="maize"))
     assert before.top_z < 0.025  # ended in the hidden stretch
     assert 0.040 <= st.top_z <= 0.052
+
+
+def _hide_arc(stem: np.ndarray, bands: list[tuple[float, float]]) -> np.ndarray:
+    """Drop the points of a 130 deg arc of ``stem`` (facing -x) within each (z0, z1) band."""
+    off_axis = np.abs(np.angle(np.exp(1j * (np.arctan2(stem[:, 1], stem[:, 0]) - np.pi))))
+    hidden = np.zeros(len(stem), dtype=bool)
+    for z0, z1 in bands:
+        hidden |= (stem[:, 2] >= z0) & (stem[:, 2] < z1) & (off_axis < np.radians(65))
+    return stem[~hidden]
+
+
+def test_round_slabs_between_one_sided_ones_still_resume_the_stem() -> None:
+    """A 3 mm stem up to 5 cm hidden on one side over three 4 mm slabs from 1.5 cm, then on every
+    other slab up to the apex (held-out two-sided row R341_3: empty arcs of 3-4 and 5-7 sectors
+    alternating for 3 cm; its stem ended at 19 mm of 50): two round slabs among three in a row
+    resume the stem; requiring them adjacent ends it in the first hidden stretch."""
+    rng = np.random.default_rng(5)
+    stem = cylinder(0.003, 0.0, 0.05, 12_000, rng)
+    # tracking slabs start at the soil tolerance (3 mm) and are 4 mm high
+    bands = [(0.015, 0.027)] + [(z, z + 0.004) for z in (0.031, 0.039, 0.047)]
+    pts = np.vstack([_hide_arc(stem, bands), cupped_blade(0.046, 0.0035, 8_000, rng)])
+    adjacent = track_stem(pts, OrganParams(species="maize", round_again_window=2))
+    st = track_stem(pts, OrganParams(species="maize"))
+    assert adjacent.top_z < 0.02
+    assert 0.045 <= st.top_z <= 0.06
+
+
+def test_a_foot_wrapped_by_a_leaf_base_does_not_end_a_thinner_stem() -> None:
+    """A 3 mm stem up to 5 cm whose foot, to 1.2 cm, is wrapped by the first leaf's base (a sleeve
+    of 9 mm radius hiding it; held-out two-sided row R341_6: foot ring 10 mm on a 2.5 mm stem): the
+    stem's rings above fail the taper bound against the foot's radius and the stem ended at the
+    foot; a ring under half that radius, seen all round, restarts the radius, and the foot's slabs
+    are narrowed to 1.6 x it."""
+    rng = np.random.default_rng(6)
+    sleeve = cylinder(0.009, 0.0, 0.012, 4_000, rng)
+    stem = cylinder(0.003, 0.012, 0.05, 12_000, rng)
+    pts = np.vstack([sleeve, stem, cupped_blade(0.046, 0.0035, 8_000, rng)])
+    before = track_stem(pts, OrganParams(species="maize", thin_ring_coverage=0.0))
+    st = track_stem(pts, OrganParams(species="maize"))
+    assert before.top_z < 0.02
+    assert 0.045 <= st.top_z <= 0.06
+    assert np.all(st.slabs[:, 3] < 1.6 * 0.003 + 0.0015)
+    assert abs(st.radius_m - 0.003) < 0.001
