@@ -18,7 +18,9 @@ always) separate Euclidean clusters. So the default ``method="stem_cylinder"``:
    in ``onesided_slabs`` slabs in a row; on the accuracy benchmark's fused stems the empty arc is
    1-4 sectors below the apex, 5-8 above it on 640x480 D435i seedlings, whose stems otherwise ran
    on 3-5 cm into the youngest leaf), unless the ring is seen all round again within ``max_gap_m``
-   above (``round_again_slabs``, :func:`_round_again`: a leaf base hid one side)
+   above (``round_again_slabs`` among ``round_again_window``, :func:`_round_again`: a leaf base hid
+   one side); a round ring under half the tracked radius restarts it (:func:`_thinner_ring`: a first
+   leaf's base wrapping the foot made the first rings wider than the stem)
    — sugar beet has a ``crown`` instead: the dome of the beet top at the rosette centre;
 3. points on the stem surface (within ``surface_tolerance_m``; maize: the rings' noise-fitted
    shell, :func:`_refine_rings`) or inside it are stem;
