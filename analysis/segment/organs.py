@@ -283,14 +283,12 @@ def _thinner_ring(ring: tuple[np.ndarray, float, float] | None, arc: int | None,
 
 def _ring_step(points: np.ndarray, sel: np.ndarray, centre: np.ndarray, r_cur: float, params: OrganParams) -> tuple[tuple[np.ndarray, float, float] | None, bool, bool, int | None]:
     """One slab's ring about the tracked axis: (ring, continues the stem, is a thinner stem
-    (:func:`_thinner_ring`), empty arc about the axis or None when not measured)."""
+    (:func:`_thinner_ring`), empty arc about the axis or None without a ring or too few points)."""
     reach = 1.6 * r_cur + 0.003
     xy = points[sel, :2]
     ring = _inner_ring(xy, centre, reach)
     ok = _stem_ring(ring, centre, r_cur, params)
-    arc = None
-    if ok or (ring is not None and params.thin_ring_coverage > 0 and ring[2] >= params.thin_ring_coverage and ring[1] < 0.5 * r_cur):
-        arc = _arc_about_axis(xy, centre, reach)
+    arc = _arc_about_axis(xy, centre, reach) if ring is not None else None
     thin = not ok and _thinner_ring(ring, arc, centre, r_cur, params)
     return ring, ok, thin, arc
 

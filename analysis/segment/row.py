@@ -138,10 +138,9 @@ def _feet(v: np.ndarray, params: RowParams, expected: int | None = None,
         kept = _feet_in_slab(v, params, h, kept, limit=expected, min_spacing=min_sp, direction=direction)
     feet = [k[1] for k in kept]
     virtual = [False] * len(feet)
-    if expected is not None and spacing and len(kept) < expected:
+    if params.virtual_feet and expected is not None and spacing and direction is not None and len(kept) < expected:
         # the gaps between all the feet found, not only the ground slab's (_nominal_spacing)
         spacing = _nominal_spacing([k[0] for k in kept], direction, expected) or spacing
-    if params.virtual_feet and expected is not None and spacing and direction is not None and len(kept) < expected:
         for xy in _gap_feet([k[0] for k in kept], direction, spacing, expected - len(kept)):
             d = np.linalg.norm(v[:, :2] - xy[None], axis=1)
             col = np.flatnonzero(d < min(params.column_radius_m, 0.3 * spacing))
