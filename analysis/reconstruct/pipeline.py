@@ -119,6 +119,10 @@ class ReconstructParams:
     occlusion_ground_m: float = 0.02
     occlusion_neighbour_m: float = 0.005
     platform_step_m: float = 0.05
+    # under top-down cameras (segment.row.top_down_view of the track's poses) a frame every this
+    # much travel: a low blade shows between the upper leaves in a few oblique frames only, which
+    # the 5 cm selection mostly skips (docs/analysis-reconstruct.md); None: platform_step_m
+    nadir_step_m: float | None = 0.02
     # pose streams: the local-quadratic windows (reconstruct/platform.py module doc); None: the raw
     # streams interpolated
     pose_smoothing: plat.PoseSmoothing | None = plat.PoseSmoothing()
@@ -677,10 +681,13 @@ def _platform_poses(sess: Session, params: ReconstructParams, report: dict[str, 
         report["site_origin_m"] = origin.tolist()
         pos = poses[:, :3, 3]
         travelled = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pos, axis=0), axis=1))])
-        ks = list(np.unique(np.searchsorted(travelled, np.arange(0, travelled[-1] + 1e-9, params.platform_step_m))))
+        nadir = params.nadir_step_m is not None and top_down_view(poses)
+        step = params.nadir_step_m if nadir else params.platform_step_m
+        ks = list(np.unique(np.searchsorted(travelled, np.arange(0, travelled[-1] + 1e-9, step))))
         ks = [k for k in ks if k < len(t)]
         report["poses"] = {"source": "totalstation+imu" if imu_names else "totalstation", "imu": imu_names[:1],
-                           "smoothing": asdict(params.pose_smoothing) if params.pose_smoothing is not None else None}
+                           "smoothing": asdict(params.pose_smoothing) if params.pose_smoothing is not None else None,
+                           "step_m": step, "step": "nadir_step_m (top-down cameras)" if nadir else "platform_step_m"}
         return ks, [poses[k] for k in ks], True
     # seed 003: SIFT displacement between adjacent colour frames
     if not sess.has_color:

@@ -44,7 +44,10 @@ always) separate Euclidean clusters. So the default ``method="stem_cylinder"``:
    nearest leaf when touching one (seed 002 recovery); so do the pieces of the tip split that reach
    no farther out, except above the tracked stem top: there such a piece is the stem's apex, which
    the youngest leaf carried into its cluster, and is stem (the tracker stops in the whorl of a
-   fused 10-leaf maize up to 6 cm below the apex, and the apex counted as a leaf);
+   fused 10-leaf maize up to 6 cm below the apex, and the apex counted as a leaf); a leaf-sized
+   such cluster above the stem top that touches no leaf is the plant's top too, and is stem rather
+   than scene (``apex_stem``: a top-down view of a seedling whose stem the tracker lost near the
+   foot, the upright youngest leaf cut off from the rest by the hidden stem);
 6. leaves are numbered bottom-up by insertion height: the lowest height at which the blade leaves
    the stem zone (maize), the z of the leaf point nearest the axis (sugar beet).
 
@@ -131,6 +134,9 @@ class OrganParams:
     # leaf-sized cluster that does not reach the stem is one of its leaves whose base the upper leaves
     # hide from the top-down camera, not a neighbour's leaf; phenorig analyze sets it on rows
     detached_leaves: bool = False
+    # maize: a leaf-sized cluster above the tracked stem reaching less than min_leaf_reach_m out, and
+    # touching no leaf, is the plant's top (stem label), not scene; False: scene (_labels_stem_cylinder)
+    apex_stem: bool = True
     split: str = "persistence"  # how a cluster holding several leaves is split; or "geodesic", "region_growing"
     tip_persistence_m: float = 0.012  # a leaf tip stands this far (geodesically) above where it meets another leaf
     source_band_m: float = 0.003  # geodesic sources: cluster points this close to the stem zone
@@ -569,6 +575,7 @@ def _labels_stem_cylinder(v: np.ndarray, above: np.ndarray, stem: Stem, params: 
         comp = radius_components(v, params.cluster_radius_m, rest)
     next_label = LABEL_STEM + 1
     small: list[np.ndarray] = []
+    apex: list[np.ndarray] = []
     detached: list[np.ndarray] = []
     young: list[tuple[int, int]] = []  # (label, parent label)
 
@@ -580,6 +587,8 @@ def _labels_stem_cylinder(v: np.ndarray, above: np.ndarray, stem: Stem, params: 
         if not _leaf_sized(v[idx], params) or short_reach(idx):
             # a fragment (a leaf base cut off by a gap in a sparse cloud, a piece of the whorl): recovered below
             small.append(idx)
+            if params.apex_stem and _leaf_sized(v[idx], params) and float(np.median(v[idx, 2])) > stem.top_z:
+                apex.append(idx)  # hugging the axis above the tracked stem: the apex, if it joins no leaf
             continue
         if float(np.min(dist[idx] - r[idx])) > params.attach_max_m + (params.crown_clear_m if params.species == "sugar_beet" else 0.0):
             detached.append(idx)  # not attached to this plant's stem: stays scene, unless (below)
@@ -635,6 +644,11 @@ def _labels_stem_cylinder(v: np.ndarray, above: np.ndarray, stem: Stem, params: 
         sub_lab = np.concatenate([lab[leaf_idx], np.full(len(cand), -1)])
         rec = recover(v[sub], sub_lab, params.cluster_radius_m)[len(leaf_idx):]
         lab[cand] = np.where(rec >= 2, rec, LABEL_SCENE)
+        for idx in apex:
+            # a leaf-sized piece above the stem that reaches no farther out than the stem zone and
+            # touches no leaf is the plant's top (a top-down view of a seedling whose stem it lost at
+            # the foot: R301_3's upright youngest leaf); as scene it took 17 % off the height
+            lab[idx[lab[idx] == LABEL_SCENE]] = LABEL_STEM
     if len(np.flatnonzero(zone & ~on_stem)):  # margin points (and beet petiole pieces) go back to the leaves they touch
         gap = np.flatnonzero(zone & ~on_stem)
         leaf_idx = np.flatnonzero(lab >= 2)

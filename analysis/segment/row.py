@@ -425,10 +425,21 @@ class ObservabilityParams:
     min_points: int = 5
     min_seen_fraction: float = 0.6
     soil_tolerance_m: float = 0.003
+    # the stem diameter is reported not observable from top-down cameras even with the stem in view
+    # (:data:`NADIR_DIAMETER_WHY`); True: measured whenever the lower stem is seen
+    nadir_stem_diameter: bool = False
     max_tilt_deg: float = 30.0  # a view within this of straight down is a top-down view
 
 
 NADIR_STEM_TRAITS = ("stem_diameter_m", "stem_height_m")
+
+#: why a top-down view gives no stem diameter. Seed 003's nadir mount measures none; a stem seen from
+#: straight above shows its sides at grazing angles only, and from 1.1 m the D435i's depth noise
+#: (5 mm at 640x480) exceeds a seedling stem's radius. On the benchmark's six top-down rows (seed
+#: offsets 0 / 20 / 40, frames every 2 cm) the 24 plants whose lower stem was seen read -78 to
+#: +121 % (MAPE 35 %), fits of 22-283 points, against 55-2000 on the turntables.
+NADIR_DIAMETER_WHY = ("not observable from a top-down view: the stem's sides are seen at grazing angles only, "
+                      "within the camera's depth noise (ObservabilityParams.nadir_stem_diameter=True measures it anyway)")
 
 
 def top_down_view(view_poses: list[np.ndarray] | np.ndarray, params: ObservabilityParams = ObservabilityParams()) -> bool:
@@ -505,21 +516,23 @@ def row_plant_params(params: Any, view_poses: list[np.ndarray] | np.ndarray | No
 def nadir_unobservable(points: np.ndarray, foot_xy: np.ndarray,
                        params: ObservabilityParams = ObservabilityParams()) -> dict[str, str]:
     """Traits of one plant (its row cloud, z up, ground z = 0) that a top-down camera could not
-    observe, each with the reason, to be reported as such rather than as a failed segmentation.
-    Empty when the lower stem was seen (a seedling whose few leaves leave the stem in view)."""
+    observe, each with the reason, to be reported as such rather than as a failed segmentation:
+    both stem traits when the lower stem is hidden, else the stem diameter only
+    (:data:`NADIR_DIAMETER_WHY`; none with ``params.nadir_stem_diameter``)."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    seen_stem = {} if params.nadir_stem_diameter else {"stem_diameter_m": NADIR_DIAMETER_WHY}
     if len(pts) == 0:
-        return {}
+        return seen_stem
     height = float(pts[:, 2].max())
     top = min(params.stem_band_m, 0.5 * height)
     edges = np.arange(params.soil_tolerance_m, top + 1e-9, params.slab_m)
     if len(edges) < 2:
-        return {}
+        return seen_stem
     near = np.linalg.norm(pts[:, :2] - np.asarray(foot_xy, float)[None, :2], axis=1) < params.radius_m
     counts, _ = np.histogram(pts[near, 2], bins=edges)
     seen = int(np.sum(counts >= params.min_points))
     if seen >= params.min_seen_fraction * len(counts):
-        return {}
+        return seen_stem
     why = (f"not observable from a top-down view: the stem is hidden under the leaves "
            f"({seen} of {len(counts)} {params.slab_m * 100:g} cm slabs of the lowest {top * 100:.0f} cm of the stem seen)")
     return {k: why for k in NADIR_STEM_TRAITS}

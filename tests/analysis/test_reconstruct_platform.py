@@ -124,15 +124,17 @@ def test_row_from_total_station_and_imu(tmp_path):
     res = reconstruct_session(path, PARAMS)
     rep = res.report
     assert rep["rig"] == "platform" and rep["poses"]["source"] == "totalstation+imu"
-    assert 10 <= len(rep["views_used"]) <= 16  # a frame per 5 cm over 0.69 m
+    # a top-down pass keeps a frame per 2 cm of track (ReconstructParams.nadir_step_m): here every frame (3 cm apart)
+    assert rep["poses"]["step_m"] == 0.02 and len(rep["views_used"]) == 24
     assert rep["color_filter"] == "exg_otsu"
     assert np.allclose(res.soil_plane.normal, [0, 0, 1], atol=1e-3)
     assert _heights_ok(res.cloud, 0.006)
     # the total station's site coordinates end up relative to the first frame
     assert np.isclose(rep["site_origin_m"][0], 500.0 + 0.35, atol=1e-6)
     assert rep["poses"]["smoothing"]["reference_window_s"] == 1.5  # the report names the pose windows
-    raw = reconstruct_session(path, dataclasses.replace(PARAMS, pose_smoothing=None))
+    raw = reconstruct_session(path, dataclasses.replace(PARAMS, pose_smoothing=None, nadir_step_m=None))
     assert raw.report["poses"]["smoothing"] is None and _heights_ok(raw.cloud, 0.006)
+    assert raw.report["poses"]["step_m"] == 0.05 and 10 <= len(raw.report["views_used"]) <= 16  # a frame per 5 cm over 0.69 m
 
 
 def test_points_the_filters_dropped_go_back_only_where_no_frame_saw_through_them(tmp_path):

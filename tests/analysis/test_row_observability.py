@@ -8,7 +8,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from phenorig.analysis.segment.row import NADIR_STEM_TRAITS, nadir_unobservable, row_plant_params, top_down_view
+from phenorig.analysis.segment.row import (
+    NADIR_DIAMETER_WHY,
+    NADIR_STEM_TRAITS,
+    ObservabilityParams,
+    nadir_unobservable,
+    row_plant_params,
+    top_down_view,
+)
 from phenorig.analysis.traits.plant import PlantParams
 
 
@@ -24,9 +31,11 @@ def _plant(stem_from_m: float, rng: np.random.Generator) -> np.ndarray:
     return np.vstack([canopy, stem])
 
 
-def test_a_stem_in_view_is_observable():
+def test_a_stem_in_view_keeps_its_height_but_not_its_diameter():
     pts = _plant(0.0, np.random.default_rng(1))
-    assert nadir_unobservable(pts, np.array([0.5, 0.0])) == {}
+    out = nadir_unobservable(pts, np.array([0.5, 0.0]))
+    assert out == {"stem_diameter_m": NADIR_DIAMETER_WHY}
+    assert nadir_unobservable(pts, np.array([0.5, 0.0]), ObservabilityParams(nadir_stem_diameter=True)) == {}
 
 
 def test_a_stem_under_the_canopy_is_reported_not_observable():

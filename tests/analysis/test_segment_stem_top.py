@@ -118,3 +118,27 @@ def test_a_foot_wrapped_by_a_leaf_base_does_not_end_a_thinner_stem() -> None:
     assert 0.045 <= st.top_z <= 0.06
     assert np.all(st.slabs[:, 3] < 1.6 * 0.003 + 0.0015)
     assert abs(st.radius_m - 0.003) < 0.001
+
+
+def test_an_upright_top_cut_off_from_a_short_stem_is_kept_as_stem() -> None:
+    # a top-down view of a seedling: its stem (r = 3 mm) seen only up to 2 cm, a leaf leaving it at
+    # 1.5 cm and running 10 cm out, and the youngest leaf standing upright beside the axis from 5 to
+    # 11 cm, cut off from the rest by the hidden stem: it reaches too little out to be a leaf and
+    # touches none, so it was scene and the plant's top (its height) was lost
+    from phenorig.analysis.segment.organs import LABEL_SCENE, LABEL_STEM, segment_organs
+
+    rng = np.random.default_rng(5)
+    stem = cylinder(0.003, 0.0, 0.02, 3_000, rng)
+    s = rng.uniform(0.0, 0.10, 6_000)
+    leaf = np.c_[0.004 + s, rng.uniform(-0.008, 0.008, 6_000), 0.015 + 0.3 * s]
+    z = rng.uniform(0.05, 0.11, 3_000)
+    top = np.c_[rng.uniform(-0.004, 0.004, 3_000), 0.004 + 0.02 * (z - 0.05) + rng.normal(0, 0.0005, 3_000), z]
+    pts = np.vstack([stem, leaf, top])
+    is_top = np.arange(len(pts)) >= len(stem) + len(leaf)
+    params = OrganParams(species="maize", detached_leaves=True)
+    seg = segment_organs(pts, params)
+    assert seg.leaf_count == 1
+    assert np.mean(seg.labels[is_top] == LABEL_STEM) > 0.9
+    assert pts[seg.labels != LABEL_SCENE, 2].max() > 0.105  # the height keeps the top
+    off = segment_organs(pts, OrganParams(species="maize", detached_leaves=True, apex_stem=False))
+    assert np.mean(off.labels[is_top] == LABEL_SCENE) > 0.9
