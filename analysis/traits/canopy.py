@@ -22,6 +22,9 @@ class CanopyParams:
     # median point spacings so that the grid counts leaf surface, not sample points
     close_spacings: float = 2.0
     edge_spacings: float = 0.5  # dilate the closed mask by this many spacings (boundary samples lie inside the true edge)
+    # a cell counts when it holds at least this many points (:func:`projected_area`), in a cloud
+    # whose median occupied cell holds at least twice that (sparser clouds: every cell counts)
+    min_cell_points: int = 2
     slab_m: float = 0.005  # projected_area_outlines: stem / crown footprint as one disc per height slab
     slab_min_points: int = 20
     # maize: hull, breadth and max canopy area take each leaf margin averaged over this many
@@ -105,6 +108,14 @@ def projected_area(points: np.ndarray, params: CanopyParams = CanopyParams()) ->
     per cell. We close the occupancy mask with a disk of ``close_spacings`` x the xy point spacing and
     dilate by ``edge_spacings`` spacings (a boundary sample lies on average half a spacing inside the
     true leaf edge).
+
+    In a dense cloud a lone point in a cell is off the surface: a fused top-down row holds 4-6 points
+    in the median occupied cell, and the 0.4-3.5 % of its points more than 1 mm outside the true
+    footprint each added a cell, which read the seedling row's well-separated plants +9 to +16 %
+    high. Cells need ``min_cell_points`` then, which also drops most boundary cells the blade only
+    grazes (a touched cell counts whole, half a cell per unit of outline); on the benchmark's six
+    top-down rows (seed offsets 0 / 20 / 40) the projected area's MAPE went 15.3 / 15.5 / 17.9 /
+    25.4 / 13.9 / 38.3 -> 12.7 / 8.8 / 11.5 / 23.1 / 4.8 / 33.2 % (recomputed on the same clouds).
     """
     _need(points, 3, "projected area")
     xy = points[:, :2]
@@ -117,9 +128,12 @@ def projected_area(points: np.ndarray, params: CanopyParams = CanopyParams()) ->
     if shape[0] * shape[1] > 4e8:
         msg = f"projected area grid of {shape[0]}x{shape[1]} cells is too big; is the cloud in metres?"
         raise TraitError(msg)
-    mask = np.zeros(shape, dtype=bool)
-    mask[ij[:, 0], ij[:, 1]] = True
-    raw = float(mask.sum()) * g * g
+    count = np.zeros(shape, dtype=np.int64)
+    np.add.at(count, (ij[:, 0], ij[:, 1]), 1)
+    raw = float((count > 0).sum()) * g * g
+    median_count = float(np.median(count[count > 0]))
+    need = params.min_cell_points if median_count >= 2 * params.min_cell_points else 1
+    mask = count >= need
 
     def disk(r_cells: int) -> np.ndarray:
         yy, xx = np.mgrid[-r_cells : r_cells + 1, -r_cells : r_cells + 1]
@@ -139,6 +153,8 @@ def projected_area(points: np.ndarray, params: CanopyParams = CanopyParams()) ->
         "point_spacing_m": round(spacing, 6),
         "close_radius_cells": rc,
         "edge_dilation_cells": re,
+        "min_cell_points": need,
+        "median_cell_points": median_count,
         "raw_occupancy_m2": raw,
     }
 

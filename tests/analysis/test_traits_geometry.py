@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from phenorig.analysis.errors import TraitError
-from phenorig.analysis.traits.canopy import canopy_breadth, convex_hull_volume, max_canopy_area, projected_area, smooth_outline
+from phenorig.analysis.traits.canopy import CanopyParams, canopy_breadth, convex_hull_volume, max_canopy_area, projected_area, smooth_outline
 from phenorig.analysis.traits.height import HeightParams, height_soil_plane, height_sphere, height_zrange, plant_height
 from phenorig.analysis.traits.leaf import LeafParams, blade_start, leaf_traits
 from phenorig.analysis.traits.stem import fit_cylinder, stem_diameter, stem_height
@@ -71,6 +71,25 @@ def test_canopy_on_a_box_and_a_disc() -> None:
     assert prov["grid_m"] == 0.001
     with pytest.raises(TraitError, match="degenerate"):
         convex_hull_volume(np.c_[RNG.random((50, 2)), np.zeros(50)])
+
+
+def test_lone_points_off_a_dense_surface_do_not_count_as_projected_area() -> None:
+    # a disc of r = 5 cm sampled at ~6 points per 1 mm cell, and 400 stray points (0.8 %) scattered
+    # up to 4 mm outside its edge, as a fused top-down row's off-surface points are
+    r = np.sqrt(RNG.uniform(0, 1, 48_000)) * 0.05
+    a = RNG.uniform(0, 2 * np.pi, 48_000)
+    disc = np.c_[r * np.cos(a), r * np.sin(a), np.zeros(48_000)]
+    rs, b = RNG.uniform(0.0505, 0.054, 400), RNG.uniform(0, 2 * np.pi, 400)
+    cloud = np.vstack([disc, np.c_[rs * np.cos(b), rs * np.sin(b), np.zeros(400)]])
+    true = np.pi * 0.05**2
+    pa, prov = projected_area(cloud)
+    assert prov["min_cell_points"] == 2 and pa == pytest.approx(true, rel=0.03)
+    every = projected_area(cloud, CanopyParams(min_cell_points=1))[0]
+    assert every > 1.05 * true
+    # a sparse cloud (about one point per cell) keeps every cell
+    sparse = disc[:7500]
+    pa_s, prov_s = projected_area(sparse)
+    assert prov_s["min_cell_points"] == 1 and pa_s == pytest.approx(projected_area(sparse, CanopyParams(min_cell_points=1))[0])
 
 
 def strip(length: float, width: float, tilt_deg: float, az_deg: float, n: int, noise: float) -> np.ndarray:
