@@ -35,10 +35,18 @@ class CanopyParams:
     # the points, as seed 003 measured its top-down clouds: a top-down camera's depth noise runs
     # along the vertical and leaves the silhouette alone; segment.row.row_plant_params sets it there)
     projected: str = "outlines"
+    # canopy breadth with measured leaves: "points" (the plant points' largest horizontal distance,
+    # seed 000) or "outlines" (the leaf outlines + stem, as the hull). The breadth is a maximum over
+    # the leaf tips, which the outlines end short of (the last cross-section's chord), while a few mm
+    # of noise on a 0.1-0.5 m span is a fraction of a percent (docs/traits.md)
+    breadth: str = "points"
 
     def __post_init__(self) -> None:
         if self.projected not in ("outlines", "grid"):
             msg = f"CanopyParams.projected {self.projected!r} is not one of outlines, grid"
+            raise ValueError(msg)
+        if self.breadth not in ("points", "outlines"):
+            msg = f"CanopyParams.breadth {self.breadth!r} is not one of points, outlines"
             raise ValueError(msg)
 
 

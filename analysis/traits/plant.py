@@ -122,10 +122,15 @@ def _canopy(out: PlantTraits, plant_pts: np.ndarray, stem_pts: np.ndarray, param
         model_pts = np.vstack([model_pts, [[float(params.foot_xy[0]), float(params.foot_xy[1]), 0.0]]])
     for name, fn in point_based.items():
         r = attempt(name, lambda fn=fn: fn(model_pts))
-        if r is not None:
-            setattr(out, name, r[0])
-            prov[name] = {**r[1], "points": "leaf outlines + stem" + (" + stem foot" if params.foot_xy is not None else ""),
-                          "outline_smooth_slices": smooth, "stem": stem_model, "alternatives": {"point_cloud": alt.get(name)}}
+        if r is None:
+            continue
+        model = {**r[1], "points": "leaf outlines + stem" + (" + stem foot" if params.foot_xy is not None else ""),
+                 "outline_smooth_slices": smooth, "stem": stem_model}
+        if name == "canopy_breadth_m" and params.canopy.breadth == "points" and name in alt:
+            prov[name] = {**prov[name], "alternatives": {"outlines": {"value": r[0], **model}}}
+            continue
+        setattr(out, name, r[0])
+        prov[name] = {**model, "alternatives": {"point_cloud": alt.get(name)}}
     if params.canopy.projected == "grid":  # the point-based value above stands (CanopyParams.projected)
         return
     r = attempt("projected_area_m2", lambda: projected_area_outlines(outlines, stem_pts, params.canopy))

@@ -51,6 +51,23 @@ def test_maize_traits_close_to_truth(maize5: tuple[np.ndarray, dict], measured) 
     assert pt.provenance["height_m"]["source"] == "seed 003"
 
 
+def test_breadth_spans_the_leaf_tips_not_the_outlines(maize5: tuple[np.ndarray, dict], measured) -> None:
+    from phenorig.analysis.traits.canopy import CanopyParams
+
+    pts, truth = maize5
+    prov = measured.provenance["canopy_breadth_m"]
+    assert prov["method"] == "max_horizontal_extent" and "outlines" in prov["alternatives"]
+    outl = prov["alternatives"]["outlines"]["value"]
+    # the outlines end at the last cross-section's chord, short of each tip: the points' span is longer
+    assert measured.canopy_breadth_m > outl
+    assert abs(measured.canopy_breadth_m / truth["canopy_breadth_m"] - 1) < abs(outl / truth["canopy_breadth_m"] - 1)
+    old = measure_plant(pts, PlantParams(canopy=CanopyParams(breadth="outlines")), plant_id="M5")
+    assert old.canopy_breadth_m == pytest.approx(outl)
+    assert old.provenance["canopy_breadth_m"]["points"].startswith("leaf outlines")
+    with pytest.raises(ValueError, match="breadth"):
+        CanopyParams(breadth="hull")
+
+
 def test_bad_inputs_give_a_status_not_an_exception() -> None:
     assert measure_plant(np.empty((0, 3))).status.startswith("failed: cloud has 0")
     flat = np.c_[np.random.default_rng(0).random((5000, 2)) * 0.1, np.zeros(5000)]
