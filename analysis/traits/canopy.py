@@ -121,9 +121,10 @@ def projected_area(points: np.ndarray, params: CanopyParams = CanopyParams()) ->
     in the median occupied cell, and the 0.4-3.5 % of its points more than 1 mm outside the true
     footprint each added a cell, which read the seedling row's well-separated plants +9 to +16 %
     high. Cells need ``min_cell_points`` then, which also drops most boundary cells the blade only
-    grazes (a touched cell counts whole, half a cell per unit of outline); on the benchmark's six
-    top-down rows (seed offsets 0 / 20 / 40) the projected area's MAPE went 15.3 / 15.5 / 17.9 /
-    25.4 / 13.9 / 38.3 -> 12.7 / 8.8 / 11.5 / 23.1 / 4.8 / 33.2 % (recomputed on the same clouds).
+    grazes (a touched cell counts whole, half a cell per unit of outline). Projected area MAPE on
+    the benchmark's top-down rows (``bench/accuracy.py --mode clouds``, the same stores), seedling /
+    overlapping: seed offset 0 15.3 -> 9.4 / 15.3 -> 8.9 %, 20 17.7 -> 11.6 / 25.5 -> 23.1 %,
+    40 13.2 -> 3.7 / 38.2 -> 32.9 %.
     """
     _need(points, 3, "projected area")
     xy = points[:, :2]
