@@ -184,7 +184,8 @@ def outline_points(outlines: list[np.ndarray]) -> np.ndarray:
 
 
 def projected_area_outlines(
-    outlines: list[np.ndarray], other_points: np.ndarray, params: CanopyParams = CanopyParams(), grid_m: float = 0.0005
+    outlines: list[np.ndarray], other_points: np.ndarray, params: CanopyParams = CanopyParams(), grid_m: float = 0.0005,
+    ends: list[tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> tuple[float, dict]:
     """Projected area from the leaves' reconstructed outlines (noise-free blade edges, see
     :func:`phenorig.analysis.traits.leaf.width_profile`): the union of the quads between successive
@@ -193,8 +194,18 @@ def projected_area_outlines(
     +2.5 % on a 2 cm blade at 0.5 mm), plus the footprint (:func:`slab_discs`) of the
     remaining organ points (stem, crown). Sensor noise widens a point
     cloud's silhouette by a few millimetres all round, which on 1-3 cm wide maize blades is 10-20 %
-    of their area; the outline has no such bias."""
+    of their area; the outline has no such bias.
 
+    ``ends`` (per outline, its midrib's base and tip): each outline is closed to them
+    (:func:`_close_ends`). The chords stop a slice or more short of a maize blade's pointed tip and
+    of the stem, so the open outlines read low: Kinect v2 maize -2.3 % (bias), the two-sided row
+    -2.7 %. Closed (clouds mode): projected area MAPE two-sided row 2.82 -> 2.23 %, Kinect v2 maize
+    2.63 -> 2.44 %, D435i maize 1.13 -> 1.09 %, held-out two-sided rows (seed offsets 20 / 40 / 60)
+    4.77 -> 4.50, 3.96 -> 3.76, 4.66 -> 4.31 %. Maize only (``PlantParams`` passes them): a beet
+    blade is round and its midrib base is the crown, and closed it read 1.69 -> 2.13 % (Kinect v2)."""
+
+    if ends is not None:
+        outlines = [_close_ends(o, base, tip) for o, (base, tip) in zip(outlines, ends, strict=True)]
     pts = outline_points(outlines)
     allxy = np.vstack([pts[:, :2], other_points[:, :2]]) if len(other_points) else pts[:, :2]
     if len(allxy) < 3:
@@ -214,10 +225,21 @@ def projected_area_outlines(
             _fill(mask, np.array([cx, cy]), lo, grid_m, radius=r)
     return float(mask.sum()) * grid_m * grid_m, {
         "method": "leaf_outline_raster",
+        "ends_closed": ends is not None,
         "grid_m": grid_m,
         "source": "seed 003 §3.4.3 (projection), outlines from the leaf cross-sections",
         "other_organs": {"method": "slab_discs_median_radius", "slab_m": params.slab_m, "min_points": params.slab_min_points},
     }
+
+
+def _close_ends(outline: np.ndarray, base: np.ndarray, tip: np.ndarray) -> np.ndarray:
+    """``outline`` (S, 2, 3) with its empty slices dropped and a degenerate chord at ``base`` before
+    the first and at ``tip`` after the last: the quads to them are the triangles the chords leave out."""
+    e = outline[np.isfinite(outline).all(axis=(1, 2))]
+    if len(e) == 0:
+        return outline
+    b, t = np.asarray(base, dtype=np.float64), np.asarray(tip, dtype=np.float64)
+    return np.concatenate([np.stack([b, b])[None], e, np.stack([t, t])[None]])
 
 
 def _fill(mask: np.ndarray, shape_xy: np.ndarray, lo: np.ndarray, g: float, radius: float | None = None) -> None:

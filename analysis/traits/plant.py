@@ -133,7 +133,9 @@ def _canopy(out: PlantTraits, plant_pts: np.ndarray, stem_pts: np.ndarray, param
         prov[name] = {**model, "alternatives": {"point_cloud": alt.get(name)}}
     if params.canopy.projected == "grid":  # the point-based value above stands (CanopyParams.projected)
         return
-    r = attempt("projected_area_m2", lambda: projected_area_outlines(outlines, stem_pts, params.canopy))
+    # maize blades closed to their midrib's base and tip (canopy.projected_area_outlines)
+    ends = [(lt.midrib[0], lt.midrib[-1]) for lt in out.leaves] if params.species == "maize" else None
+    r = attempt("projected_area_m2", lambda: projected_area_outlines(outlines, stem_pts, params.canopy, ends=ends))
     if r is not None:
         out.projected_area_m2 = r[0]
         prov["projected_area_m2"] = {**r[1], "alternatives": {"grid_occupancy_1mm": alt.get("projected_area_m2")}}

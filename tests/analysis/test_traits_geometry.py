@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 
 from phenorig.analysis.errors import TraitError
-from phenorig.analysis.traits.canopy import CanopyParams, canopy_breadth, convex_hull_volume, max_canopy_area, projected_area, smooth_outline
+from phenorig.analysis.traits.canopy import (
+    CanopyParams,
+    canopy_breadth,
+    convex_hull_volume,
+    max_canopy_area,
+    projected_area,
+    projected_area_outlines,
+    smooth_outline,
+)
 from phenorig.analysis.traits.height import HeightParams, height_soil_plane, height_sphere, height_zrange, plant_height
 from phenorig.analysis.traits.leaf import LeafParams, blade_start, leaf_traits
 from phenorig.analysis.traits.stem import fit_cylinder, stem_diameter, stem_height
@@ -90,6 +98,21 @@ def test_lone_points_off_a_dense_surface_do_not_count_as_projected_area() -> Non
     sparse = disc[:7500]
     pa_s, prov_s = projected_area(sparse)
     assert prov_s["min_cell_points"] == 1 and pa_s == pytest.approx(projected_area(sparse, CanopyParams(min_cell_points=1))[0])
+
+
+def test_outlines_closed_to_the_midrib_ends_cover_the_tapered_tip() -> None:
+    # a flat maize-like blade 10 cm long tapering from 2 cm at the stem to a point, whose measured
+    # chords run from 1 to 9 cm only (the slices at the ends held too few points)
+    s = np.arange(0.01, 0.0901, 0.005)
+    w = 0.02 * (1 - s / 0.1)
+    outline = np.stack([np.c_[s, -w / 2, np.zeros_like(s)], np.c_[s, w / 2, np.zeros_like(s)]], axis=1)
+    outline = np.concatenate([outline, np.full((2, 2, 3), np.nan)])  # empty slices are skipped
+    true = 0.5 * 0.1 * 0.02
+    open_a, prov = projected_area_outlines([outline], np.empty((0, 3)))
+    closed_a, prov_c = projected_area_outlines([outline], np.empty((0, 3)), ends=[(np.zeros(3), np.array([0.1, 0.0, 0.0]))])
+    assert not prov["ends_closed"] and prov_c["ends_closed"]
+    assert open_a < closed_a < true * 1.01
+    assert abs(closed_a / true - 1) < 0.6 * abs(open_a / true - 1)  # -20 % open, -10 % closed (the base wedge to a point)
 
 
 def strip(length: float, width: float, tilt_deg: float, az_deg: float, n: int, noise: float) -> np.ndarray:
