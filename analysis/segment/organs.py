@@ -584,10 +584,11 @@ def _labels_stem_cylinder(v: np.ndarray, above: np.ndarray, stem: Stem, params: 
 
     for c in np.unique(comp[comp >= 0]):
         idx = np.flatnonzero(comp == c)
-        if not _leaf_sized(v[idx], params) or short_reach(idx):
+        sized = _leaf_sized(v[idx], params)
+        if not sized or short_reach(idx):
             # a fragment (a leaf base cut off by a gap in a sparse cloud, a piece of the whorl): recovered below
             small.append(idx)
-            if params.apex_stem and _leaf_sized(v[idx], params) and float(np.median(v[idx, 2])) > stem.top_z:
+            if params.apex_stem and sized and float(np.median(v[idx, 2])) > stem.top_z:
                 apex.append(idx)  # hugging the axis above the tracked stem: the apex, if it joins no leaf
             continue
         if float(np.min(dist[idx] - r[idx])) > params.attach_max_m + (params.crown_clear_m if params.species == "sugar_beet" else 0.0):

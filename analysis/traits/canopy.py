@@ -137,8 +137,7 @@ def projected_area(points: np.ndarray, params: CanopyParams = CanopyParams()) ->
     if shape[0] * shape[1] > 4e8:
         msg = f"projected area grid of {shape[0]}x{shape[1]} cells is too big; is the cloud in metres?"
         raise TraitError(msg)
-    count = np.zeros(shape, dtype=np.int64)
-    np.add.at(count, (ij[:, 0], ij[:, 1]), 1)
+    count = np.bincount(ij[:, 0] * shape[1] + ij[:, 1], minlength=int(shape[0] * shape[1])).reshape(shape)
     raw = float((count > 0).sum()) * g * g
     median_count = float(np.median(count[count > 0]))
     need = params.min_cell_points if median_count >= 2 * params.min_cell_points else 1

@@ -85,7 +85,9 @@ def _canopy(out: PlantTraits, plant_pts: np.ndarray, stem_pts: np.ndarray, param
             ring: tuple[float, str] = (float("nan"), "tracker rings")) -> None:
     """Canopy traits. With measured leaves they use the leaves' outlines (noise-free blade edges) plus
     the stem points — the primary values; the point-cloud variants of the seeds are kept in the
-    provenance as ``alternatives``. Without leaves the point-cloud variants are the values.
+    provenance as ``alternatives``. Without leaves the point-cloud variants are the values. Two
+    exceptions: the canopy breadth is the points' (``CanopyParams.breadth``, the outlines' value its
+    alternative) and, with ``CanopyParams.projected="grid"``, so is the projected area.
     ``ring``: (diameter, its source) the maize stem's rings are scaled to (:func:`stem_rings`)."""
     point_based = {
         "canopy_breadth_m": lambda p: canopy_breadth(p),
