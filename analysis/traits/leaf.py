@@ -85,6 +85,9 @@ class LeafParams:
     # ... and the strip of blade that prolongation covers counts in the area at this share of the
     # blade's max width (:func:`leaf_traits`: the youngest leaf's area read -18 % on 3-leaf seedlings); 0: length only
     sheath_width_fraction: float = 0.5
+    # a midrib is prolonged to the stem from its base point and from its first vertex this far along
+    # it, whichever reaches lower (:func:`extend_to_stem`: the base point is often on a margin); 0: base point only
+    stem_extension_start_m: float = 0.005
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.lateral_noise_ratio) and self.lateral_noise_ratio >= 0):
@@ -436,19 +439,15 @@ def _on_stem_surface(xy: np.ndarray, stem_xy: np.ndarray, stem_radius_m: float, 
     return np.array([*(sxy + stem_radius_m * u), z])
 
 
-def extend_to_stem(mid: Midrib, stem_xy: np.ndarray, stem_radius_m: float, lookahead_m: float = 0.015) -> tuple[Midrib, float]:
-    """Prolong the midrib backwards from its base to the stem surface.
-
-    The segmentation gives the stem every point on its surface, and with it the first millimetres of
-    each leaf that hug the stem (most for the youngest leaves leaving the whorl). The leaf's midrib
-    is continued along its initial direction until it meets the stem cylinder (radius at the base);
-    returns the new midrib and the added length.
-    """
-    poly = mid.polyline
+def _extension(poly: np.ndarray, stem_xy: np.ndarray, stem_radius_m: float, lookahead_m: float) -> np.ndarray | None:
+    """Where the polyline, continued backwards from its first vertex along its direction over the
+    first ``lookahead_m``, meets the stem cylinder (radially at the first vertex's height when that
+    direction misses it); None when the first vertex is on the stem already or the meeting is behind
+    it or more than 8 cm away."""
     base = poly[0]
     rel0 = base[:2] - stem_xy
     if np.linalg.norm(rel0) <= stem_radius_m + 1e-3 or len(poly) < 2:
-        return mid, 0.0
+        return None
     seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
     j = int(np.clip(np.searchsorted(np.cumsum(seg), lookahead_m), 0, len(poly) - 2)) + 1
     back = base - poly[j]
@@ -457,18 +456,57 @@ def extend_to_stem(mid: Midrib, stem_xy: np.ndarray, stem_radius_m: float, looka
     bxy = back[:2]
     a, b, c = bxy @ bxy, 2 * rel0 @ bxy, rel0 @ rel0 - stem_radius_m**2
     disc = b * b - 4 * a * c
-    if a < 1e-9 or disc < 0:
-        lam = float(np.linalg.norm(rel0) - stem_radius_m)  # the direction misses the stem: go radially
-        new_base = _on_stem_surface(base[:2], stem_xy, stem_radius_m, base[2])
-    else:
-        lam = float((-b - np.sqrt(disc)) / (2 * a))
-        if lam <= 0 or lam > 0.08:
-            return mid, 0.0
-        new_base = base + lam * back
-        new_base[2] = max(new_base[2], 0.0)
-    poly2 = np.vstack([new_base, poly])
-    ext = float(np.linalg.norm(new_base - base))
-    return Midrib(poly2, mid.length_m + ext, mid.method + "+stem_extension"), ext
+    if a < 1e-9 or disc < 0:  # the direction misses the stem: go radially
+        return _on_stem_surface(base[:2], stem_xy, stem_radius_m, base[2])
+    lam = float((-b - np.sqrt(disc)) / (2 * a))
+    if lam <= 0 or lam > 0.08:
+        return None
+    new_base = base + lam * back
+    new_base[2] = max(new_base[2], 0.0)
+    return new_base
+
+
+def extend_to_stem(mid: Midrib, stem_xy: np.ndarray, stem_radius_m: float, lookahead_m: float = 0.015,
+                   start_m: float = 0.005) -> tuple[Midrib, float]:
+    """Prolong the midrib backwards from its base to the stem surface.
+
+    The segmentation gives the stem every point on its surface, and with it the first millimetres of
+    each leaf that hug the stem (most for the youngest leaves leaving the whorl). The leaf's midrib
+    is continued along its initial direction until it meets the stem cylinder (radius at the base).
+
+    Two starts are tried. The base point (:func:`base_point`, the leaf point nearest the axis) is often
+    on a margin: the blade's edges wrap the stem, so the nearest point lies up to 10 mm off the
+    midline, on the stem's far side or above the blade's lowest reach, and the first midrib segment
+    runs across the blade, nearly level (D435i turntable M104's lowest leaf: its extension ran level
+    at 23 mm while the blade rises from its node at 8 mm). The other start is the first midrib
+    vertex ``start_m`` or more along it (a geodesic bin's centroid, on the midline), continued along
+    the midline's own slope. The lower of the two ends is kept: a blade rises from its node, so the
+    node is below the leaf's points, and the higher end is the one that stopped short. Leaf length
+    MAPE, base point only -> lower end (bench/accuracy.py --mode clouds on the benchmark's stores):
+    D435i turntable maize 3.28 -> 2.92 %, Kinect v2 2.12 -> 1.95 %, two-sided row 3.83 -> 3.32 %,
+    overlapping row 11.63 -> 11.64 %, top-down seedling row 7.12 -> 7.54 %; the held-out two-sided
+    rows (seed offsets 20 / 40 / 60) 5.75 -> 5.30, 5.10 -> 5.37, 6.72 -> 6.53 %. Always from the
+    midline start was worse on the rows (top-down 7.65 %, held-out 6.39 and 7.40 %): a midline
+    direction that misses the stem goes radially at its own height, above the base point.
+    ``start_m=0``: the base point only. :func:`leaf_traits` takes the area's strips from the base
+    point's prolongation (see there).
+
+    Returns the new midrib and the length it gained.
+    """
+    poly = mid.polyline
+    e0 = _extension(poly, stem_xy, stem_radius_m, lookahead_m)
+    best = (poly[0] if e0 is None else e0, 0.0, poly, e0)  # (end, arc dropped, kept polyline, added point)
+    if start_m > 0 and len(poly) >= 4:
+        cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))])
+        i0 = int(np.searchsorted(cum, start_m))
+        e1 = _extension(poly[i0:], stem_xy, stem_radius_m, lookahead_m) if 0 < i0 < len(poly) - 2 else None
+        if e1 is not None and e1[2] < best[0][2]:  # the lower end (docstring)
+            best = (e1, float(cum[i0]), poly[i0:], e1)
+    _, dropped, kept, added = best
+    if added is None:
+        return mid, 0.0
+    length = mid.length_m - dropped + float(np.linalg.norm(added - kept[0]))
+    return Midrib(np.vstack([added, kept]), length, mid.method + "+stem_extension"), length - mid.length_m
 
 
 def extend_down_stem(mid: Midrib, stem_xy: np.ndarray, stem_radius_m: float, insertion_z: float, stem_top_z: float,
@@ -528,7 +566,14 @@ def leaf_traits(
     the strip takes ``sheath_width_fraction`` of the blade's max width: a maize blade widens from
     about 0.45 of its max width at the base (Dornbusch et al. 2011's profile, sim/plants/maize.py).
     Measured on the clouds of the accuracy benchmark, 0.4, 0.5 and 0.6 all gave area per leaf MAPE
-    within 0.15 point of each other on every turntable and two-sided group."""
+    within 0.15 point of each other on every turntable and two-sided group.
+
+    The area's strips (to the stem surface at the first measured width, down the sheath) follow the
+    base point's prolongation even where the length follows the midline's lower one
+    (``stem_extension_start_m``): the blade the lower end adds, between the base point's reach and
+    the node, wraps the stem. Counted at the first width, area per leaf read 4.07 -> 4.23 % on the
+    D435i turntable; at the sheath's share of the max width, 4.07 -> 4.13 % there and 5.85 -> 6.44 %
+    on the two-sided row."""
     if len(points) < params.min_points:
         msg = f"leaf has {len(points)} points, fewer than {params.min_points}; it is too small to measure"
         raise TraitError(msg)
@@ -558,13 +603,19 @@ def leaf_traits(
     centres, widths, chords, tilts = prof.centres, prof.widths, prof.chords, prof.tilts
     width = _smooth_max(chords, params.width_window)
     ext = sheath_ext = 0.0
+    unextended = mid.length_m
     if stem_radius_m is not None:
         sxy = np.asarray(stem_xy, dtype=np.float64)
-        mid, ext = extend_to_stem(mid, sxy, stem_radius_m)
+        # the area's strips (to the stem surface, down the sheath) from the base point's prolongation;
+        # the length from the lower end's (extend_to_stem; docstring)
+        strips, ext = extend_to_stem(mid, sxy, stem_radius_m, start_m=0.0)
+        mid, _ = extend_to_stem(mid, sxy, stem_radius_m, start_m=params.stem_extension_start_m)
         if sheath is not None and params.sheath_tolerance_m > 0:
-            mid, sheath_ext = extend_down_stem(mid, sxy, stem_radius_m, *sheath, params.sheath_tolerance_m)
+            _, sheath_ext = extend_down_stem(strips, sxy, stem_radius_m, *sheath, params.sheath_tolerance_m)
+            mid, _ = extend_down_stem(mid, sxy, stem_radius_m, *sheath, params.sheath_tolerance_m)
     # the blade strip down the stem to the node (docstring); a descent cut off the midrib adds none
     sheath_area = max(sheath_ext, 0.0) * params.sheath_width_fraction * width
+    lead = mid.length_m - unextended  # the midrib's prolongations before the leaf's own points
     blade_from = 0.0
     full_poly = mid.polyline
     full_edges = prof.edges  # the petiole too: it is part of the plant's silhouette and hull
@@ -594,7 +645,7 @@ def leaf_traits(
             blade_pts = blade_pts[np.random.default_rng(params.mls.seed).choice(len(blade_pts), params.mls.max_points, replace=False)]
         if blade_from > 0:  # sugar beet: the blade without its petiole, as the truth measures it
             s_all, _, _ = develop(blade_pts, full_poly)
-            blade_pts = blade_pts[s_all - ext >= blade_from]
+            blade_pts = blade_pts[s_all - lead >= blade_from]
         area = surface.mls_area(blade_pts, params.mls) + ext * first + sheath_area
         area = max(area - 2.0 * params.margin_offset_m * mid.length_m, 0.0)  # both margins of the blade
     else:
@@ -619,6 +670,7 @@ def leaf_traits(
         outline=np.vstack([full_edges, np.repeat(tip[None, None, :], 2, axis=1)]),
         provenance={
             "length_m": {"method": f"midrib_{mid.method}", "source": "seed 002 §2.2.4", "voxel_m": params.voxel_m, "k": params.k, "bin_m": params.bin_m,
+                         "stem_extension_start_m": params.stem_extension_start_m,
                          **({"blade_from_m": round(blade_from, 4), "petiole_factor": params.petiole_factor, "max_petiole_m": params.max_petiole_m} if params.petiole else {})},
             "max_width_m": {"method": "max_running_median_chord", "slice_m": params.slice_m, "width_estimator": params.width_estimator, "lateral_noise_ratio": params.lateral_noise_ratio, "stray_trim_sigmas": params.stray_trim_sigmas, "window_slices": params.petiole_width_window if params.petiole else params.width_window, "margin_offset_m": params.margin_offset_m},
             "area_m2": {**_area_provenance(params, ext), **({"sheath_strip_m2": round(sheath_area, 8), "sheath_width_fraction": params.sheath_width_fraction} if sheath_area > 0 else {})},

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -257,21 +259,23 @@ def test_extend_down_stem_takes_a_base_at_the_stem_top_down_its_sheath() -> None
     longer, e3 = extend_down_stem(dr, np.zeros(2), 0.003, insertion_z=0.070, stem_top_z=0.088, tolerance_m=0.005)
     assert len(longer.polyline) == 5 and longer.length_m == pytest.approx(dr.length_m + e3) and e3 > 0.019
     # through leaf_traits: the length grows by the sheath, and the area by the strip of blade down
-    # the stem at sheath_width_fraction of the max width (0: length only)
+    # the stem at sheath_width_fraction of the max width (0: length only); from the base point's
+    # prolongation, the one the area's strips follow (extend_to_stem's midline start is tested below)
     pts = strip(0.15, 0.02, 70.0, 0.0, 20_000, 0.0003)
-    plain = leaf_traits(pts, np.zeros(2), stem_radius_m=0.003)
+    bp = LeafParams(stem_extension_start_m=0.0)
+    plain = leaf_traits(pts, np.zeros(2), bp, stem_radius_m=0.003)
     z0 = float(plain.base[2])
-    down = leaf_traits(pts, np.zeros(2), stem_radius_m=0.003, sheath=(z0 - 0.02, z0))
+    down = leaf_traits(pts, np.zeros(2), bp, stem_radius_m=0.003, sheath=(z0 - 0.02, z0))
     added = down.length_m - plain.length_m
     assert added == pytest.approx(0.02, abs=0.003)
     assert down.area_m2 == pytest.approx(plain.area_m2 + added * 0.5 * plain.max_width_m, rel=1e-9)
     assert down.provenance["area_m2"]["sheath_strip_m2"] == pytest.approx(added * 0.5 * plain.max_width_m, abs=1e-8)
-    narrow = leaf_traits(pts, np.zeros(2), LeafParams(sheath_width_fraction=0.0), stem_radius_m=0.003, sheath=(z0 - 0.02, z0))
+    narrow = leaf_traits(pts, np.zeros(2), replace(bp, sheath_width_fraction=0.0), stem_radius_m=0.003, sheath=(z0 - 0.02, z0))
     assert narrow.area_m2 == pytest.approx(plain.area_m2) and narrow.length_m == pytest.approx(down.length_m)
     assert down.insertion_height_m == pytest.approx(z0 - 0.02)
     with pytest.raises(ValueError, match="sheath_width_fraction must be within 0..1"):
         LeafParams(sheath_width_fraction=1.5)
-    off = leaf_traits(pts, np.zeros(2), LeafParams(sheath_tolerance_m=0.0), stem_radius_m=0.003, sheath=(z0 - 0.02, z0))
+    off = leaf_traits(pts, np.zeros(2), replace(bp, sheath_tolerance_m=0.0), stem_radius_m=0.003, sheath=(z0 - 0.02, z0))
     assert off.length_m == pytest.approx(plain.length_m)
 
 
@@ -318,3 +322,46 @@ def test_leaf_width_profile_ignores_a_piece_apart_from_the_leaf() -> None:
     with_piece = leaf_traits(np.vstack([pts, side]), np.zeros(2), LeafParams(petiole=False))
     assert with_piece.max_width_m == pytest.approx(clean.max_width_m, rel=0.02)
     assert with_piece.length_m == pytest.approx(clean.length_m, rel=0.01)
+
+
+def test_stem_extension_follows_the_midline_down_to_the_node_not_a_margin_point() -> None:
+    """A blade rising at 45 deg from its node (on a 4 mm stem at 8 mm) whose first 16 mm hug the stem
+    (labelled stem) and whose nearest point to the axis is a margin wrapping the stem at 30 mm: from
+    that margin point the extension runs level at 30 mm (its length right only by the zig-zag across
+    the blade); from the first midline vertex it runs down
+    the blade's slope to the node. The lower end is kept."""
+    from phenorig.analysis.traits.leaf import Midrib, extend_to_stem
+
+    r, node_z = 0.004, 0.008
+    s = np.arange(0.016, 0.12, 0.01)  # radial distance from the stem surface along the midline
+    midline = np.stack([r + s, np.zeros_like(s), node_z + s], -1)  # 45 deg: dz = dr
+    margin = np.array([0.008, 0.008, 0.030])  # wrapped round the stem, off the midline, higher up
+    poly = np.vstack([margin, midline])
+    mid = Midrib(poly, float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum()), "geodesic")
+    true_length = float(np.hypot(s[-1], s[-1]))
+    old, _ = extend_to_stem(mid, np.zeros(2), r, start_m=0.0)
+    new, gained = extend_to_stem(mid, np.zeros(2), r)
+    assert old.polyline[0][2] == pytest.approx(margin[2], abs=0.003)  # level from the margin point
+    assert new.polyline[0] == pytest.approx([r, 0.0, node_z], abs=5e-4)  # down the slope to the node
+    assert abs(new.length_m - true_length) < 0.002  # the old one is right only by its zig-zag's luck
+    assert new.method == "geodesic+stem_extension"
+    assert gained == pytest.approx(new.length_m - mid.length_m)
+    # a base point that already reaches lower than the midline's own extension keeps its extension
+    low = np.vstack([[0.010, 0.0, 0.004], midline])
+    lmid = Midrib(low, float(np.linalg.norm(np.diff(low, axis=0), axis=1).sum()), "geodesic")
+    kept, _ = extend_to_stem(lmid, np.zeros(2), r)
+    assert kept.polyline[0][2] <= 0.004 + 1e-9 and kept.length_m > lmid.length_m
+    # through leaf_traits: a 45 deg blade from 1 cm off a 3 mm stem, with a clump of blade wrapped
+    # round the stem just above its start (the nearest points to the axis): the midline's
+    # prolongation reaches the stem lower and the length nearer the truth; the area is the same
+    blade = strip(0.10, 0.02, 45.0, 0.0, 20_000, 0.0003)
+    n = 1500
+    clump = np.stack([RNG.uniform(0.004, 0.010, n), RNG.uniform(-0.002, 0.003, n), RNG.uniform(0.052, 0.056, n)], -1)
+    pts = np.vstack([blade, clump])
+    true_len = 0.10 + 0.007 * np.sqrt(2.0)  # from the stem surface along the blade
+    lower = leaf_traits(pts, np.zeros(2), stem_radius_m=0.003)
+    margin = leaf_traits(pts, np.zeros(2), LeafParams(stem_extension_start_m=0.0), stem_radius_m=0.003)
+    assert lower.base[2] < margin.base[2] - 0.003
+    assert abs(lower.length_m - true_len) < 0.4 * abs(margin.length_m - true_len)
+    assert lower.area_m2 == pytest.approx(margin.area_m2, rel=1e-12)
+    assert lower.provenance["length_m"]["stem_extension_start_m"] == 0.005
