@@ -22,15 +22,18 @@ import numpy as np
 
 from phenorig.analysis.errors import AnalysisError
 from phenorig.analysis.segment.row import (
+    LeafEnd,
     LeafEndParams,
     RowParams,
     RowPlant,
     RowSplit,
+    StrayLeafParams,
     apply_unobservable,
     nadir_unobservable,
     neighbour_leaf_ends,
     row_plant_params,
     split_row,
+    stray_leaves,
     top_down_view,
 )
 from phenorig.analysis.traits.plant import PlantParams, PlantTraits, measure_plant, plant_organ_params
@@ -47,6 +50,9 @@ class AnalyzeParams:
     species: str | None = None  # None: from the store's config (sim spec) or metadata, else maize
     inter_row_m: float = 0.75  # row spacing for the leaf area index (seed 004 §2.2: 0.75 m)
     leaf_ends: LeafEndParams | None = field(default_factory=LeafEndParams)  # rows: neighbours' leaf ends back to them; None: off
+    # top-down maize rows: a leaf whose top-view line points at another plant's stem goes there (stray_leaves); None: off.
+    # Off by default: docs/traits.md, "Leaves the split gave to the wrong plant under a top-down camera"
+    stray_leaves: StrayLeafParams | None = None
     preview: bool = True
 
 
@@ -208,14 +214,20 @@ def analyze_session(store_path: str | Path, out_dir: str | Path, params: Analyze
     return res
 
 
+#: the row passes that move points between plants: provenance key suffix -> (method, word of its entries)
+_MOVES = {"leaf_ends": ("segment.row.neighbour_leaf_ends", "leaf_end"), "stray_leaves": ("segment.row.stray_leaves", "leaf")}
+
+
 def measure_row(points: np.ndarray, split: RowSplit, view_poses: list[np.ndarray], params: AnalyzeParams = AnalyzeParams(),
                 species: dict[str, str] | None = None, session_id: str = "") -> tuple[RowSplit, list[PlantTraits]]:
     """Measure each plant of a split row cloud (z up, ground z = 0) seen from ``view_poses``
     (cam2row): its share of the row's ground for the leaf area index, ``row_plant_params`` from the
     views, and, under top-down cameras only (``top_down_view``), the stem traits the canopy hid
     reported as not observable (seed 003's nadir mount sees the lower stem of few plants). A leaf
-    the split cut off a neighbour's (``neighbour_leaf_ends``) goes back to that neighbour, and both
-    plants are measured again; returns the split with the plants' final masks, and the plants."""
+    the split cut off a neighbour's (``neighbour_leaf_ends``) goes back to that neighbour, and,
+    under top-down cameras with ``params.stray_leaves``, so does a whole maize leaf whose top-view
+    line points at the neighbour's stem (``stray_leaves``); both plants are measured again. Returns
+    the split with the plants' final masks, and the plants."""
     species = species or {"*": params.species or params.plant.species}
     nadir = top_down_view(view_poses)
     positions = [p.position_m for p in split.plants]
@@ -233,25 +245,34 @@ def measure_row(points: np.ndarray, split: RowSplit, view_poses: list[np.ndarray
         return pp, pt
 
     done = [measure(i, rp) for i, rp in enumerate(split.plants)]
-    if params.leaf_ends is None or len(split.plants) < 2:
+    if len(split.plants) < 2:
         return split, [pt for _, pt in done]
     labels = [pt.labels if pt.labels is not None else np.zeros(int(rp.mask.sum()), dtype=np.int64) for rp, (_, pt) in zip(split.plants, done, strict=True)]
-    ends = neighbour_leaf_ends(points, split, labels, [plant_organ_params(pp) for pp, _ in done], [pt.leaf_count for _, pt in done], params.leaf_ends)
-    if not ends:
+    moves: list[tuple[str, LeafEnd]] = []
+    if params.leaf_ends is not None:
+        ends = neighbour_leaf_ends(points, split, labels, [plant_organ_params(pp) for pp, _ in done], [pt.leaf_count for _, pt in done], params.leaf_ends)
+        moves += [("leaf_ends", e) for e in ends]
+    if nadir and params.stray_leaves is not None:
+        skip = np.concatenate([e.indices for _, e in moves]) if moves else None
+        maize = [pp.species == "maize" for pp, _ in done]
+        moves += [("stray_leaves", e) for e in stray_leaves(points, split, labels, maize, params.stray_leaves, skip)]
+    if not moves:
         return split, [pt for _, pt in done]
     masks = [rp.mask.copy() for rp in split.plants]
-    notes: dict[int, list[dict[str, Any]]] = {}
-    for e in ends:
+    notes: dict[int, dict[str, list[dict[str, Any]]]] = {}
+    for kind, e in moves:
         masks[e.source][e.indices] = False
         masks[e.target][e.indices] = True
-        notes.setdefault(e.source, []).append({"leaf_end_to": split.plants[e.target].plant_id, "points": len(e.indices)})
-        notes.setdefault(e.target, []).append({"leaf_end_from": split.plants[e.source].plant_id, "points": len(e.indices)})
+        word = _MOVES[kind][1]
+        notes.setdefault(e.source, {}).setdefault(kind, []).append({f"{word}_to": split.plants[e.target].plant_id, "points": len(e.indices)})
+        notes.setdefault(e.target, {}).setdefault(kind, []).append({f"{word}_from": split.plants[e.source].plant_id, "points": len(e.indices)})
     split = replace(split, plants=[replace(rp, mask=m) for rp, m in zip(split.plants, masks, strict=True)])
     for i in notes:
         done[i] = measure(i, split.plants[i])
     plants = [pt for _, pt in done]
-    for i, moved in notes.items():
-        plants[i].provenance["row_split_leaf_ends"] = {"moved": moved, "method": "segment.row.neighbour_leaf_ends"}
+    for i, by_kind in notes.items():
+        for kind, moved in by_kind.items():
+            plants[i].provenance[f"row_split_{kind}"] = {"moved": moved, "method": _MOVES[kind][0]}
     return split, plants
 
 

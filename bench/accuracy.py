@@ -156,8 +156,17 @@ def _tag(case: dict[str, Any]) -> str:
     return f"{case['rig']}_{case['sensor']}_{case['species']}_{case['seed']}"
 
 
-def _run_case_stores(case: dict[str, Any], work: str, views: int, resolution: tuple[int, int] | None = None) -> dict[str, Any]:
-    from phenorig.analysis.session import AnalyzeParams, analyze_session
+def _analyze_params(stray_leaves: bool, **kw: Any) -> Any:
+    """``AnalyzeParams`` with ``stray_leaves`` on or off (``--stray-leaves``)."""
+    from phenorig.analysis.segment.row import StrayLeafParams
+    from phenorig.analysis.session import AnalyzeParams
+
+    return AnalyzeParams(stray_leaves=StrayLeafParams() if stray_leaves else None, **kw)
+
+
+def _run_case_stores(case: dict[str, Any], work: str, views: int, resolution: tuple[int, int] | None = None,
+                     stray_leaves: bool = False) -> dict[str, Any]:
+    from phenorig.analysis.session import analyze_session
     from phenorig.sim.writers import write_session_store
 
     spec = _spec(case, views, resolution, frame=True)
@@ -176,7 +185,7 @@ def _run_case_stores(case: dict[str, Any], work: str, views: int, resolution: tu
     rows = []
     t1 = time.perf_counter()
     for store in stores:
-        res = analyze_session(store, Path(work) / "out" / tag / store.parent.name, AnalyzeParams(species=case["species"]))
+        res = analyze_session(store, Path(work) / "out" / tag / store.parent.name, _analyze_params(stray_leaves, species=case["species"]))
         for p in res.plants:
             tf = sim_dir / p.plant_id / "truth.json"
             truth = json.loads(tf.read_text()) if tf.exists() else None
@@ -226,7 +235,8 @@ def _read_ply_xyz(path: Path) -> np.ndarray:
     return np.column_stack([rec["x"], rec["y"], rec["z"]]).astype(np.float64)
 
 
-def _run_case_clouds(case: dict[str, Any], work: str, leaf_area: str | None, margin_mm: dict[str, float] | None = None) -> dict[str, Any]:
+def _run_case_clouds(case: dict[str, Any], work: str, leaf_area: str | None, margin_mm: dict[str, float] | None = None,
+                     stray_leaves: bool = False) -> dict[str, Any]:
     from phenorig.analysis.traits.plant import PlantParams, measure_plant
 
     tag = _tag(case)
@@ -240,7 +250,7 @@ def _run_case_clouds(case: dict[str, Any], work: str, leaf_area: str | None, mar
     t0 = time.perf_counter()
     for ply in sorted((Path(work) / "out" / tag).glob("*/organs.ply")):
         if case["rig"] == "row":
-            rows.extend(_row_from_cloud(case, ply, sim_dir, params))
+            rows.extend(_row_from_cloud(case, ply, sim_dir, params, stray_leaves))
             continue
         pid = ply.parent.name
         tf = sim_dir / pid / "truth.json"
@@ -251,18 +261,18 @@ def _run_case_clouds(case: dict[str, Any], work: str, leaf_area: str | None, mar
     return {"case": case, "rows": rows, "t_analyze_s": time.perf_counter() - t0}
 
 
-def _row_from_cloud(case: dict[str, Any], ply: Path, sim_dir: Path, params: Any) -> list[dict[str, Any]]:
+def _row_from_cloud(case: dict[str, Any], ply: Path, sim_dir: Path, params: Any, stray_leaves: bool = False) -> list[dict[str, Any]]:
     """Clouds mode on a row: the fused row cloud of an earlier stores run, split again into plants
     (ids in the spec's order, as the session metadata lists them) and measured."""
     from phenorig.analysis.segment.row import split_row
-    from phenorig.analysis.session import AnalyzeParams, measure_row
+    from phenorig.analysis.session import measure_row
 
     ids = [p["id"] for p in json.loads((sim_dir / "manifest.json").read_text())["spec"]["plants"]]
     pts = _read_ply_xyz(ply)
     prov = ply.parent / "traits.provenance.json"
     poses = json.loads(prov.read_text()).get("reconstruction", {}).get("view_poses_cam2plant") if prov.exists() else None
     poses = np.asarray(poses or [], float)
-    split, plants = measure_row(pts, split_row(pts, ids, view_poses=poses), poses, AnalyzeParams(plant=params))
+    split, plants = measure_row(pts, split_row(pts, ids, view_poses=poses), poses, _analyze_params(stray_leaves, plant=params))
     vis = _row_visibility(sim_dir)
     out = []
     for rp, p in zip(split.plants, plants, strict=True):
@@ -549,7 +559,8 @@ def print_per_plant(results: list[dict[str, Any]]) -> None:
 
 def print_report(summary: dict[str, Any], meta: dict[str, Any]) -> None:
     held = f", seeds + {meta['seed_offset']} (held out)" if meta.get("seed_offset") else ""
-    print(f"accuracy benchmark — mode {meta['mode']}, {meta['plants']} plants{held}, {meta['elapsed_s']:.0f} s")
+    stray = ", stray leaves moved" if meta.get("stray_leaves") else ""
+    print(f"accuracy benchmark — mode {meta['mode']}, {meta['plants']} plants{held}{stray}, {meta['elapsed_s']:.0f} s")
     for g, s in summary.items():
         if g == "failed":
             continue
@@ -607,6 +618,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed-offset", type=int, default=0, metavar="K",
                     help="move every simulator seed by K: the same plan on plants no setting was tuned on (e.g. 20)")
     ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--stray-leaves", action="store_true", help="stores/clouds modes: AnalyzeParams.stray_leaves on (phenorig analyze --stray-leaves)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--per-plant", action="store_true", help="also print one diagnostics line per plant (leaf matches, stem diameter)")
     ap.add_argument("--plots", default=None, metavar="DIR", help="write estimate-vs-truth figures (plant_traits.png, leaf_traits.png, leaf_count.png) into DIR")
@@ -620,7 +632,7 @@ def main(argv: list[str] | None = None) -> int:
     with ProcessPoolExecutor(max_workers=a.jobs) as pool:
         if a.mode == "stores":
             res_wh = tuple(int(x) for x in a.resolution.split("x")) if a.resolution else None
-            futs = [pool.submit(_run_case_stores, c, work, a.views, res_wh) for c in plan]
+            futs = [pool.submit(_run_case_stores, c, work, a.views, res_wh, a.stray_leaves) for c in plan]
         elif a.mode == "clouds":
             if not a.work:
                 ap.error("--mode clouds needs --work DIR of an earlier --mode stores run")
@@ -630,7 +642,7 @@ def main(argv: list[str] | None = None) -> int:
                          f"{' ...' if len(missing) > 4 else ''} ({len(missing)} of {len(plan)} cases); run --mode stores"
                          " with the same --work and plant counts first")
             margin = {kv.split("=")[0]: float(kv.split("=")[1]) for kv in a.margin_offset_mm.split(",")} if a.margin_offset_mm else None
-            futs = [pool.submit(_run_case_clouds, c, a.work, a.leaf_area, margin) for c in plan]
+            futs = [pool.submit(_run_case_clouds, c, a.work, a.leaf_area, margin, a.stray_leaves) for c in plan]
         else:
             futs = [pool.submit(_run_case_mesh, c, a.points, noise, a.leaf_area) for c in plan]
         results = []
@@ -642,7 +654,7 @@ def main(argv: list[str] | None = None) -> int:
     summary = summarise(results)
     meta = {"mode": a.mode, "views": a.views if a.mode == "stores" else None, "resolution": a.resolution, "plants": sum(len(r["rows"]) for r in results), "elapsed_s": time.perf_counter() - t0,
             "work": work if a.mode in ("stores", "clouds") else None, "leaf_area": a.leaf_area, "noise_mm": noise if a.mode == "mesh" else None, "noise_scale": 1.0,
-            "seed_offset": a.seed_offset}
+            "seed_offset": a.seed_offset, "stray_leaves": a.stray_leaves}
     if a.json:
         print(json.dumps({"meta": meta, "summary": summary, "goals": GOALS}, indent=1, default=float))
     else:

@@ -34,7 +34,9 @@ joins a foot to its own canopy when the stem's next centimetres are hidden.
 
 :func:`nadir_unobservable` names the traits a top-down view cannot measure for one plant (the stem
 under a closed canopy), so the caller reports them as not observable instead of as a failed
-segmentation.
+segmentation. After the plants are segmented, :func:`neighbour_leaf_ends` gives leaf ends that the
+shortest paths cut off back to their plant, and (opt-in, under top-down cameras) :func:`stray_leaves`
+gives a whole maize leaf whose top-view line points at another plant's stem to that plant.
 
 
 The row frame is the reconstruction's: metres, z up, ground at z = 0, the row roughly along +x.
@@ -719,3 +721,84 @@ def _leaf_end(pts: np.ndarray, piece: np.ndarray, a: int, idx: list[np.ndarray],
             out.append(LeafEnd(a, b, piece))
             return True
     return False
+
+
+@dataclass(frozen=True)
+class StrayLeafParams:
+    """:func:`stray_leaves`: when a leaf's top-view line is off its own stem and on a neighbour's."""
+
+    own_perp_m: float = 0.030  # the line passes farther than this from the plant's own foot ...
+    foot_perp_m: float = 0.025  # ... and nearer than this to another plant's foot,
+    ratio: float = 3.0  # which is at least this many times nearer than the own foot,
+    max_gap_m: float = 0.15  # and lies beyond the leaf's end by at most this (a leaf's base may be hidden)
+
+
+def _line_xy(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """(centre, unit direction, lowest and highest coordinate along it) of the principal line of
+    2-D points."""
+    c = xy.mean(axis=0)
+    _, vec = np.linalg.eigh(np.cov((xy - c).T))
+    u = vec[:, -1]
+    t = (xy - c) @ u
+    return c, u, float(t.min()), float(t.max())
+
+
+def stray_leaves(points: np.ndarray, split: RowSplit, labels: list[np.ndarray], maize: list[bool],
+                 params: StrayLeafParams = StrayLeafParams(), skip: np.ndarray | None = None) -> list[LeafEnd]:
+    """Whole maize leaves that the split gave to the wrong plant, seen from above (``labels[a]``:
+    organ labels over plant a's points, leaves >= 2; ``maize[a]``: plant a is maize; ``skip``: row
+    indices already moved, whose leaves are left alone).
+
+    A maize leaf is a strap that leaves its stem along one azimuth and arches in that vertical plane
+    (one ``azimuth_deg`` per leaf in ``leaves.csv`` and in the simulator's truth), so from above it
+    is a straight band that points back at its own stem. Under a top-down camera the stems are
+    hidden and the split's shortest paths run over the canopy: a leaf lying on a neighbour's leaf
+    goes to the neighbour.
+    Such a leaf's principal line in xy passes far from the plant's foot and close to exactly one
+    other plant's foot, which lies beyond the leaf's inner end (its base may be hidden, so by up
+    to ``max_gap_m``); the leaf goes to that plant. A line close to two or more other feet runs
+    along the row and says nothing; a leaf that spans the other foot (the foot lies within its
+    extent along the line) is a blade fused with the neighbour's, which moving cannot mend; both
+    stay. A plant keeps at least one leaf.
+
+    On the benchmark's six top-down rows (seed offsets 0, 20, 40; 60 plants, clouds mode) the split
+    gave 15 found leaves to the wrong plant, 8 of them whole (>= 95 % of one true leaf) and 7 mixed;
+    the lines of the whole ones passed 35-112 mm from their plant's foot and 4-22 mm from their
+    true plant's, those of 222 rightly assigned leaves within 27 mm of their own foot but for two
+    small pieces (71 and 263 points, 38 and 39 mm, neither near another foot alone). The rule moves
+    6 whole leaves, each to its true plant, and no other; it misses R320_5's leaf 9 (36 mm from its
+    own foot, 17 mm from R320_4's: under the ratio) and R340_6's leaf 4 (on the line of two feet).
+    Off by default (``AnalyzeParams.stray_leaves``): the pieces moved are often the outer parts of
+    leaves whose inner parts the target plant already holds (R300_5's leaves 5 and 7 are the tips
+    of R300_4's leaves 3 and 5), and they stay separate leaves there (docs/traits.md)."""
+    pts = np.asarray(points, dtype=np.float64)
+    idx = [np.flatnonzero(rp.mask) for rp in split.plants]
+    feet = np.array([rp.foot_xy for rp in split.plants], dtype=np.float64)
+    taken = np.zeros(len(pts), dtype=bool)
+    if skip is not None and len(skip):
+        taken[skip] = True
+    out: list[LeafEnd] = []
+    for a, ix in enumerate(idx):
+        if not maize[a]:
+            continue
+        pieces = [ix[labels[a] == lab] for lab in np.unique(labels[a]) if lab >= 2]
+        pieces = [p for p in pieces if not taken[p].any()]
+        kept = len(pieces)
+        for piece in pieces:
+            if kept <= 1 or len(piece) < 3:
+                continue
+            c, u, lo, hi = _line_xy(pts[piece, :2])
+            d = feet - c
+            perp = np.abs(d @ np.array([-u[1], u[0]]))
+            along = d @ u
+            gap = np.maximum(lo - along, along - hi)  # > 0: the foot lies beyond the leaf's end
+            close = [b for b in range(len(feet)) if b != a and perp[b] < params.foot_perp_m]
+            if perp[a] <= params.own_perp_m or len(close) != 1:
+                continue  # on its own stem's line, on none, or along the row over several feet
+            b = close[0]
+            if 0.0 < gap[b] <= params.max_gap_m and perp[a] > params.ratio * perp[b]:
+                out.append(LeafEnd(a, b, piece))
+                taken[piece] = True
+                kept -= 1
+    return out
+

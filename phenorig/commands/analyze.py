@@ -30,6 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--species", choices=("maize", "sugar_beet"), help="override the species (default: from the store, else maize)")
     add_crop_radius(parser)
     parser.add_argument("--no-preview", action="store_true", help="skip the PNG previews")
+    parser.add_argument("--stray-leaves", action="store_true",
+                        help="maize rows under a top-down camera: a leaf whose top-view line misses its own stem and points at a "
+                             "neighbour's goes to the neighbour (better plant traits, more leaf fragments matched; docs/traits.md)")
     parser.add_argument("--scheduler", metavar="tcp://HOST:8786", help="use an existing dask scheduler (default: a LocalCluster)")
     parser.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
     parser.add_argument("--memory-limit", help="per worker, e.g. 4GiB (default: 80%% of RAM shared out)")
@@ -37,14 +40,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
-def run(args: argparse.Namespace) -> int:
-    from phenorig.analysis.batch import run_campaign
-    from phenorig.analysis.session import AnalyzeParams, analyze_session
-
+def analyze_params(args: argparse.Namespace) -> object:
+    """The ``AnalyzeParams`` the command line asks for."""
     from phenorig.analysis.reconstruct.pipeline import ReconstructParams
+    from phenorig.analysis.segment.row import StrayLeafParams
+    from phenorig.analysis.session import AnalyzeParams
 
     rec = dataclasses.replace(ReconstructParams(), crop_radius_m=args.crop_radius) if args.crop_radius is not None else None
-    params = AnalyzeParams(species=args.species, preview=not args.no_preview, reconstruct=rec)
+    return AnalyzeParams(species=args.species, preview=not args.no_preview, reconstruct=rec,
+                         stray_leaves=StrayLeafParams() if args.stray_leaves else None)
+
+
+def run(args: argparse.Namespace) -> int:
+    from phenorig.analysis.batch import run_campaign
+    from phenorig.analysis.session import analyze_session
+
+    params = analyze_params(args)
     res = run_campaign(args.stores, args.out, scheduler=args.scheduler, workers=args.workers, analyze=analyze_session,
                        params=params, resume=not args.no_resume, progress=not args.quiet, memory_limit=args.memory_limit)
     for s in res.sessions:

@@ -1,0 +1,116 @@
+"""A maize leaf the row split gave to the wrong plant under a top-down camera goes to the plant its
+top-view line points at (analysis.segment.row.stray_leaves)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_segment_organs import plant, sample
+
+from phenorig.analysis.segment.organs import leaf_label
+from phenorig.analysis.segment.row import RowPlant, RowSplit, StrayLeafParams, stray_leaves
+from phenorig.analysis.session import AnalyzeParams, measure_row
+
+
+def strap(foot: np.ndarray, azimuth_deg: float, start: float, end: float, rng: np.random.Generator, n: int = 400) -> np.ndarray:
+    """Points of a 3 cm wide blade along ``azimuth_deg`` from ``foot``, ``start``-``end`` m out."""
+    u = np.array([np.cos(np.radians(azimuth_deg)), np.sin(np.radians(azimuth_deg))])
+    t = rng.uniform(start, end, n)
+    w = rng.uniform(-0.015, 0.015, n)
+    xy = foot + t[:, None] * u + w[:, None] * np.array([-u[1], u[0]])
+    return np.column_stack([xy, 0.1 + 0.2 * t])
+
+
+def row(pieces: list[tuple[int, int, np.ndarray]], feet: list[np.ndarray]) -> tuple[np.ndarray, RowSplit, list[np.ndarray]]:
+    """The row cloud, a split and per-plant organ labels from (plant, label, points) pieces."""
+    pts = np.vstack([p for _, _, p in pieces])
+    owner = np.concatenate([np.full(len(p), a) for a, _, p in pieces])
+    lab = np.concatenate([np.full(len(p), k) for _, k, p in pieces])
+    plants = [RowPlant(f"P{a}", a, float(f[0]), f, owner == a) for a, f in enumerate(feet)]
+    return pts, RowSplit(plants, np.array([1.0, 0.0]), "stem_geodesic", []), [lab[owner == a] for a in range(len(feet))]
+
+
+FEET = [np.array([0.0, 0.0]), np.array([0.13, 0.0]), np.array([0.26, 0.0])]
+
+
+def test_a_leaf_pointing_at_the_neighbours_stem_goes_to_the_neighbour() -> None:
+    rng = np.random.default_rng(0)
+    stray = strap(FEET[1], 120.0, 0.04, 0.20, rng)  # plant 1's leaf, lying over plant 0's canopy
+    pieces = [(0, 2, strap(FEET[0], 60.0, 0.01, 0.15, rng)), (0, 3, strap(FEET[0], 250.0, 0.01, 0.15, rng)),
+              (0, 4, stray), (1, 2, strap(FEET[1], 300.0, 0.01, 0.15, rng)), (2, 2, strap(FEET[2], 80.0, 0.01, 0.12, rng))]
+    pts, split, labels = row(pieces, FEET)
+    moves = stray_leaves(pts, split, labels, [True, True, True])
+    assert len(moves) == 1
+    assert (moves[0].source, moves[0].target) == (0, 1)
+    np.testing.assert_array_equal(np.sort(moves[0].indices), np.flatnonzero(np.isin(pts, stray).all(axis=1)))
+
+
+@pytest.mark.parametrize("case", ["own", "along_the_row", "spans_the_foot", "sugar_beet", "last_leaf", "already_moved"])
+def test_what_stays_with_its_plant(case: str) -> None:
+    """A plant's own leaf, a leaf on the row line (it points at every foot), a blade fused across
+    the neighbour's foot, a sugar-beet leaf, a plant's only leaf and a leaf another pass moved stay."""
+    rng = np.random.default_rng(1)
+    own = [(0, 2, strap(FEET[0], 60.0, 0.01, 0.15, rng))]
+    stray = {
+        "own": strap(FEET[0], 120.0, 0.01, 0.2, rng),
+        "along_the_row": strap(FEET[1], 180.0, 0.04, 0.2, rng),
+        "spans_the_foot": strap(FEET[1] + [0.08, -0.06], 143.0, 0.0, 0.2, rng),  # from 8 cm past the foot, over it, to plant 0
+    }.get(case, strap(FEET[1], 120.0, 0.04, 0.20, rng))
+    pieces = ([] if case == "last_leaf" else own) + [(0, 3, stray), (1, 2, strap(FEET[1], 300.0, 0.01, 0.15, rng))]
+    pts, split, labels = row(pieces, FEET[:2])
+    maize = [case != "sugar_beet", True]
+    skip = np.flatnonzero(np.isin(pts, stray).all(axis=1))[:5] if case == "already_moved" else None
+    assert stray_leaves(pts, split, labels, maize, StrayLeafParams(), skip) == []
+
+
+def _looking_down(x: float) -> np.ndarray:
+    """cam2row pose of a camera 1.1 m above the row at ``x``, looking straight down (seed 003)."""
+    T = np.eye(4)
+    T[:3, :3] = np.diag([-1.0, 1.0, -1.0])
+    T[:3, 3] = [x, 0.0, 1.1]
+    return T
+
+
+def test_measure_row_gives_the_leaf_back_and_says_so() -> None:
+    """Two simulated seedlings: the split gave one of B's leaves, lying over A's, to A. Under a
+    top-down camera both are measured again with the leaf where it belongs; from the side (where
+    the stems are in view and the split does not make this mistake) nothing moves."""
+    b = plant("maize", 5, 3)
+    pb, lb = sample(b, 40_000, 0.001, 1)
+    leaf = max(b.leaves, key=lambda lf: abs(np.sin(np.arctan2(*(lf.midrib[-1, :2] - lf.base[:2])[::-1]))) * np.linalg.norm(lf.midrib[-1, :2]))
+    tip = leaf.midrib[-1, :2]
+    side = np.array([-tip[1], tip[0]]) / np.linalg.norm(tip)
+    foot_a = 0.8 * tip + 0.06 * side  # A stands under the leaf's outer part, 6 cm off its line
+    pa, _ = sample(plant("maize", 4, 4), 30_000, 0.001, 2)
+    pa[:, :2] += foot_a
+    pts = np.vstack([pa, pb])
+    given = np.r_[np.zeros(len(pa), dtype=bool), lb == leaf_label(leaf.leaf_index)]
+    a_mask = (np.arange(len(pts)) < len(pa)) | given
+    wrong = RowSplit([RowPlant("A", 0, float(foot_a[0]), foot_a, a_mask), RowPlant("B", 1, 0.0, np.zeros(2), ~a_mask)],
+                     np.array([1.0, 0.0]), "stem_geodesic", [])
+    views = np.array([_looking_down(x) for x in np.linspace(-0.3, 0.5, 17)])
+    _, before = measure_row(pts, wrong, views, AnalyzeParams(leaf_ends=None))
+    assert [p.leaf_count for p in before] == [5, 4]  # B's leaf counted as A's: what the test is about
+    on = AnalyzeParams(leaf_ends=None, stray_leaves=StrayLeafParams())
+    assert AnalyzeParams().stray_leaves is None  # off by default (docs/traits.md)
+    fixed, after = measure_row(pts, wrong, views, on)
+    assert [p.leaf_count for p in after] == [4, 5]
+    assert fixed.plants[1].mask[given].mean() > 0.99
+    moved = after[0].provenance["row_split_stray_leaves"]
+    assert moved["method"] == "segment.row.stray_leaves" and moved["moved"][0]["leaf_to"] == "B"
+    assert after[1].provenance["row_split_stray_leaves"]["moved"][0]["leaf_from"] == "A"
+    oblique = views.copy()
+    oblique[:, :3, 2] = [0.0, np.cos(np.radians(45)), -np.sin(np.radians(45))]
+    _, sides = measure_row(pts, wrong, oblique, on)
+    assert not any("row_split_stray_leaves" in p.provenance for p in sides)
+
+
+def test_the_analyze_command_turns_it_on() -> None:
+    import argparse
+
+    from phenorig.commands import analyze
+
+    parser = argparse.ArgumentParser()
+    analyze.add_arguments(parser)
+    assert analyze.analyze_params(parser.parse_args(["s.zarr", "--out", "o"])).stray_leaves is None
+    assert analyze.analyze_params(parser.parse_args(["s.zarr", "--out", "o", "--stray-leaves"])).stray_leaves == StrayLeafParams()
