@@ -175,6 +175,15 @@ def _local_path(store: str) -> str:
 
 
 
+def params_digest(params: Any) -> str:
+    """A digest of the analysis parameters (their dataclass repr), kept in each session's marker:
+    outputs made with other parameters (``--species``, ``--crop-radius``, ``--stray-leaves``) are
+    not up to date for a resume."""
+    import hashlib
+
+    return hashlib.sha256(repr(params).encode()).hexdigest()[:16]
+
+
 def run_session(session: SessionInput, final_dir: str, analyze: Analyze, params: Any = None) -> SessionOutcome:
     """Analyse one store into ``final_dir`` (runs on a worker). Never raises for a bad session.
 
@@ -226,7 +235,7 @@ def run_session(session: SessionInput, final_dir: str, analyze: Analyze, params:
         plant_id=session.plant_id, status="failed" if error else "ok", out_dir=str(final), timestamp_utc=stamp,
         error=error, traceback=tb, analysis_status=analysis_status, duration_s=time.perf_counter() - t0,
         cpu_s=time.process_time() - c0,
-        worker=_worker_name(), peak_rss_bytes=_peak_rss(), health=health,
+        worker=_worker_name(), peak_rss_bytes=_peak_rss(), health=health, params_digest=params_digest(params),
     )
     (work / MARKER).write_text(json.dumps(asdict(outcome), indent=2, default=json_default))
     target = final if outcome.status == "ok" else final.with_name(final.name + ".failed")
@@ -250,8 +259,9 @@ def stage_store(url: str, into: Path) -> str:
     return str(local)
 
 
-def _resumable(session: SessionInput, final: Path) -> SessionOutcome | None:
-    """The previous outcome when the session's outputs are newer than its store, else None."""
+def _resumable(session: SessionInput, final: Path, digest: str) -> SessionOutcome | None:
+    """The previous outcome when the session's outputs are newer than its store and were made with
+    the parameters of digest ``digest`` (:func:`params_digest`), else None."""
     marker = final / MARKER
     if session.mtime is None or not marker.is_file() or not (final / "traits.csv").is_file():
         return None
@@ -261,7 +271,7 @@ def _resumable(session: SessionInput, final: Path) -> SessionOutcome | None:
         data = json.loads(marker.read_text())
     except (OSError, json.JSONDecodeError):
         return None
-    if data.get("status") != "ok":
+    if data.get("status") != "ok" or data.get("params_digest") != digest:
         return None
     known = {f for f in SessionOutcome.__dataclass_fields__}
     prev = SessionOutcome(**{k: v for k, v in data.items() if k in known})
@@ -394,10 +404,11 @@ def run_campaign(
     sessions = discover_sessions(inputs)
     analyze = analyze or _default_analyze()
     finals = {(s.campaign, s.name): out / s.campaign / "sessions" / s.name for s in sessions}
+    digest = params_digest(params)
     outcomes: list[SessionOutcome] = []
     todo: list[SessionInput] = []
     for s in sessions:
-        prev = _resumable(s, finals[(s.campaign, s.name)]) if resume else None
+        prev = _resumable(s, finals[(s.campaign, s.name)], digest) if resume else None
         if prev is None:
             todo.append(s)
         else:

@@ -47,6 +47,8 @@ class SessionOutcome:
     worker: str | None = None
     peak_rss_bytes: int | None = None
     health: dict[str, Any] = field(default_factory=dict)
+    #: digest of the analysis parameters the outputs were made with (a resume needs the same)
+    params_digest: str | None = None
 
 
 def json_default(o: Any) -> Any:

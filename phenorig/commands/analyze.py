@@ -6,7 +6,8 @@ Every session store found under the inputs (local directories or fsspec URLs) is
 existing cluster. Outputs per session go to ``DIR/<campaign>/sessions/<name>/`` (``traits.csv``,
 ``leaves.csv``, ``traits.provenance.json``, ``organs.ply``, ``preview.png``; docs/traits.md) and
 per campaign to ``DIR/<campaign>/`` (merged ``traits``/``leaves`` as CSV and Parquet,
-``campaign.json``). Sessions whose outputs are newer than their store are skipped (resume).
+``campaign.json``). Sessions whose outputs are newer than their store and were made with the same
+parameters are skipped (resume).
 Exit code 0 when every plant of every session is ``ok``, 3 when some failed (their rows and
 ``campaign.json`` say why), 1 for an input error.
 """

@@ -54,7 +54,7 @@ def write_store(path: Path, plant_id: str, *, campaign: str = "spring", start_ut
     return path
 
 
-def tiny_analyze(store_path: str, out_dir: str) -> dict:
+def tiny_analyze(store_path: str, out_dir: str, params: object = None) -> dict:
     """Read the store, write traits.csv/leaves.csv/provenance/PLY/PNG as analyze_session does."""
     r = SessionReader(store_path)
     if r.metadata.get("notes") == "crash":  # a segfault in a native library takes the worker down
@@ -173,6 +173,11 @@ def test_resume_skips_up_to_date_sessions(campaign_dir: Path, tmp_path: Path) ->
     assert {s.name: s.status for s in third.sessions} == {"A2_d0": "ok", "A1_d0": "skipped"}
     forced = run_campaign([str(campaign_dir / "A1_d0.zarr")], out, resume=False, **kw)
     assert forced.sessions[0].status == "ok"
+    # outputs made with other analysis parameters are not up to date
+    other = run_campaign([str(campaign_dir / "A1_d0.zarr")], out, params={"species": "sugar_beet"}, **kw)
+    assert other.sessions[0].status == "ok"
+    assert run_campaign([str(campaign_dir / "A1_d0.zarr")], out, params={"species": "sugar_beet"}, **kw).sessions[0].status == "skipped"
+    assert run_campaign([str(campaign_dir / "A1_d0.zarr")], out, **kw).sessions[0].status == "ok"
 
 
 def test_fsspec_url_store_is_staged(tmp_path: Path) -> None:
