@@ -731,6 +731,15 @@ class StrayLeafParams:
     foot_perp_m: float = 0.025  # ... and nearer than this to another plant's foot,
     ratio: float = 3.0  # which is at least this many times nearer than the own foot,
     max_gap_m: float = 0.15  # and lies beyond the leaf's end by at most this (a leaf's base may be hidden)
+    # a leaf fused from two plants' blades (_ray_split): the share of its points within ray_width_m
+    # of the best ray from its own foot is under own_ray_share, and the best ray from a neighbour's
+    # foot holds split_share of the points that the own ray does not, the own ray as much that the
+    # neighbour's does not, and reaches within split_near_m of that foot; 0: off
+    ray_width_m: float = 0.03
+    own_ray_share: float = 0.9
+    split_share: float = 0.2
+    split_near_m: float = 0.03
+    split_min_points: int = 100
 
 
 def _line_xy(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
@@ -745,9 +754,10 @@ def _line_xy(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
 
 def stray_leaves(points: np.ndarray, split: RowSplit, labels: list[np.ndarray], maize: list[bool],
                  params: StrayLeafParams = StrayLeafParams(), skip: np.ndarray | None = None) -> list[LeafEnd]:
-    """Whole maize leaves that the split gave to the wrong plant, seen from above (``labels[a]``:
-    organ labels over plant a's points, leaves >= 2; ``maize[a]``: plant a is maize; ``skip``: row
-    indices already moved, whose leaves are left alone).
+    """Whole maize leaves that the split gave to the wrong plant, seen from above, and the parts of
+    leaves fused from two plants' blades that are the neighbour's (:func:`_ray_split`)
+    (``labels[a]``: organ labels over plant a's points, leaves >= 2; ``maize[a]``: plant a is
+    maize; ``skip``: row indices already moved, whose leaves are left alone).
 
     A maize leaf is a strap that leaves its stem along one azimuth and arches in that vertical plane
     (one ``azimuth_deg`` per leaf in ``leaves.csv`` and in the simulator's truth), so from above it
@@ -768,9 +778,12 @@ def stray_leaves(points: np.ndarray, split: RowSplit, labels: list[np.ndarray], 
     small pieces (71 and 263 points, 38 and 39 mm, neither near another foot alone). The rule moves
     6 whole leaves, each to its true plant, and no other; it misses R320_5's leaf 9 (36 mm from its
     own foot, 17 mm from R320_4's: under the ratio) and R340_6's leaf 4 (on the line of two feet).
+    The fused-blade rule splits 3 leaves on those rows: R300_3's leaf 2 and R300_4's leaf 7, of
+    whose moved parts 99 % were the neighbour's, and R320_1's leaf 1, 55 %.
     Off by default (``AnalyzeParams.stray_leaves``): the pieces moved are often the outer parts of
     leaves whose inner parts the target plant already holds (R300_5's leaves 5 and 7 are the tips
-    of R300_4's leaves 3 and 5), and they stay separate leaves there (docs/traits.md)."""
+    of R300_4's leaves 3 and 5), and they stay separate leaves there (docs/traits.md: plant traits
+    better, per-leaf figures worse)."""
     pts = np.asarray(points, dtype=np.float64)
     idx = [np.flatnonzero(rp.mask) for rp in split.plants]
     feet = np.array([rp.foot_xy for rp in split.plants], dtype=np.float64)
@@ -800,5 +813,51 @@ def stray_leaves(points: np.ndarray, split: RowSplit, labels: list[np.ndarray], 
                 out.append(LeafEnd(a, b, piece))
                 taken[piece] = True
                 kept -= 1
+        for piece in pieces:
+            if not taken[piece].any():
+                cut = _ray_split(pts[piece, :2], a, feet, params)
+                if cut is not None:
+                    out.append(LeafEnd(a, cut[0], piece[cut[1]]))
+                    taken[piece[cut[1]]] = True
     return out
+
+
+_DIRECTIONS = np.radians(np.arange(0.0, 360.0, 1.0))
+
+
+def _ray(xy: np.ndarray, foot: np.ndarray, width: float) -> np.ndarray:
+    """Mask of the points within ``width`` of the ray from ``foot`` (in 1 deg steps) that holds
+    the most of them: the band a straight blade leaving a stem there would cover."""
+    sub = xy[np.linspace(0, len(xy) - 1, min(len(xy), 4000)).astype(int)] - foot
+    dirs = np.c_[np.cos(_DIRECTIONS), np.sin(_DIRECTIONS)]
+    inl = (np.abs(sub @ np.c_[-dirs[:, 1], dirs[:, 0]].T) < width) & (sub @ dirs.T > 0)
+    u = dirs[int(inl.sum(axis=0).argmax())]
+    d = xy - foot
+    return (np.abs(d @ np.array([-u[1], u[0]])) < width) & (d @ u > 0)
+
+
+def _ray_split(xy: np.ndarray, a: int, feet: np.ndarray, params: StrayLeafParams) -> tuple[int, np.ndarray] | None:
+    """(plant, mask) of the part of plant ``a``'s leaf (top view ``xy``) that is another plant's
+    blade fused to it, or None. A blade is a straight band from its stem; where two plants' blades
+    touch, the segmentation can make one leaf of both, and then no one ray from the plant's foot
+    holds the leaf, but one from the neighbour's foot holds the rest. Of the two feet nearest the
+    leaf, the one whose ray takes the larger share is tried."""
+    if params.split_share <= 0 or len(xy) < params.split_min_points:
+        return None
+    own = _ray(xy, feet[a], params.ray_width_m)
+    if own.mean() >= params.own_ray_share:
+        return None
+    near = np.array([np.inf if b == a else float(np.min(np.linalg.norm(xy - f, axis=1))) for b, f in enumerate(feet)])
+    best: tuple[int, np.ndarray] | None = None
+    for b in np.argsort(near)[:2]:
+        if not np.isfinite(near[b]):
+            continue
+        theirs = _ray(xy, feet[b], params.ray_width_m)
+        part = theirs & ~own
+        if (part.mean() < params.split_share or (own & ~theirs).mean() < params.split_share
+                or np.min(np.linalg.norm(xy[part] - feet[b], axis=1)) > params.split_near_m):
+            continue
+        if best is None or part.sum() > best[1].sum():
+            best = (int(b), part)
+    return best
 

@@ -63,6 +63,29 @@ def test_what_stays_with_its_plant(case: str) -> None:
     assert stray_leaves(pts, split, labels, maize, StrayLeafParams(), skip) == []
 
 
+def test_a_leaf_fused_from_two_plants_blades_is_split_between_them() -> None:
+    """Plant 0's leaf holds its own blade and plant 1's, which meet at their tips: no one ray from
+    plant 0's foot holds it, one from plant 1's holds the rest, which goes to plant 1 but for the
+    last cm near the tips, within the own ray's band."""
+    rng = np.random.default_rng(2)
+    mine, theirs = strap(FEET[0], 60.0, 0.01, 0.13, rng, 1500), strap(FEET[1], 120.0, 0.01, 0.13, rng, 1500)
+    pieces = [(0, 2, np.vstack([mine, theirs])), (0, 3, strap(FEET[0], 250.0, 0.01, 0.15, rng)),
+              (1, 2, strap(FEET[1], 300.0, 0.01, 0.15, rng)), (2, 2, strap(FEET[2], 80.0, 0.01, 0.12, rng))]
+    pts, split, labels = row(pieces, FEET)
+    moves = stray_leaves(pts, split, labels, [True, True, True])
+    assert len(moves) == 1 and (moves[0].source, moves[0].target) == (0, 1)
+    got = np.zeros(len(pts), dtype=bool)
+    got[moves[0].indices] = True
+    is_theirs = np.isin(pts, theirs).all(axis=1)
+    assert got[is_theirs].mean() > 0.5 and got[np.isin(pts, mine).all(axis=1)].mean() < 0.03, (got[is_theirs].mean(), got[np.isin(pts, mine).all(axis=1)].mean())
+    assert np.median(np.linalg.norm(pts[is_theirs & ~got, :2] - FEET[1], axis=1)) > 0.09  # what stays is near the tips
+    # a single blade, or one along the row towards the neighbour, is not split
+    for blade in (strap(FEET[0], 60.0, 0.01, 0.2, rng, 3000), strap(FEET[0], 0.0, 0.01, 0.2, rng, 3000)):
+        pts, split, labels = row([(0, 2, blade), (0, 3, strap(FEET[0], 250.0, 0.01, 0.15, rng)), (1, 2, strap(FEET[1], 300.0, 0.01, 0.15, rng))], FEET[:2])
+        assert stray_leaves(pts, split, labels, [True, True]) == []
+    assert stray_leaves(*row(pieces, FEET), [True, True, True], StrayLeafParams(split_share=0.0)) == []
+
+
 def _looking_down(x: float) -> np.ndarray:
     """cam2row pose of a camera 1.1 m above the row at ``x``, looking straight down (seed 003)."""
     T = np.eye(4)
