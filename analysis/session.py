@@ -29,6 +29,7 @@ from phenorig.analysis.segment.row import (
     RowSplit,
     StrayLeafParams,
     apply_unobservable,
+    continuation_join,
     nadir_unobservable,
     neighbour_leaf_ends,
     row_plant_params,
@@ -127,12 +128,12 @@ def write_outputs(out_dir: Path, points: np.ndarray, plants: list[PlantTraits], 
     return files
 
 
-def _measure(points: np.ndarray, params: PlantParams, plant_id: str, session_id: str) -> PlantTraits:
+def _measure(points: np.ndarray, params: PlantParams, plant_id: str, session_id: str, join: Any = None) -> PlantTraits:
     """:func:`measure_plant`, with an unexpected error (a bug: bad input is reported in the status
     by measure_plant itself) made this plant's failure, so the session's other plants are still
     measured and written; the traceback goes into the plant's provenance for the bug report."""
     try:
-        return measure_plant(points, params, plant_id=plant_id, session_id=session_id)
+        return measure_plant(points, params, plant_id=plant_id, session_id=session_id, join=join)
     except Exception as e:  # noqa: BLE001 - one plant's bug must not lose a row's other plants
         out = PlantTraits(plant_id=plant_id, session_id=session_id, n_points=len(points), labels=np.zeros(len(points), dtype=np.int64))
         out.status = f"failed: internal error while measuring this plant ({type(e).__name__}: {e}); please report it with the store and traits.provenance.json"
@@ -232,12 +233,12 @@ def measure_row(points: np.ndarray, split: RowSplit, view_poses: list[np.ndarray
     nadir = top_down_view(view_poses)
     positions = [p.position_m for p in split.plants]
 
-    def measure(i: int, rp: RowPlant) -> tuple[PlantParams, PlantTraits]:
+    def measure(i: int, rp: RowPlant, join: Any = None) -> tuple[PlantParams, PlantTraits]:
         spacing = _local_spacing(positions, i)
         pp = replace(params.plant, species=species.get(rp.plant_id, species["*"]), ground_area_m2=spacing * params.inter_row_m)
         own = points[rp.mask]
         pp = row_plant_params(pp, view_poses, rp.stem_foot_xy)
-        pt = _measure(own, pp, rp.plant_id, session_id)
+        pt = _measure(own, pp, rp.plant_id, session_id, join)
         if nadir:
             apply_unobservable(pt, nadir_unobservable(own, rp.foot_xy))
         pt.position_m = rp.position_m
@@ -267,8 +268,14 @@ def measure_row(points: np.ndarray, split: RowSplit, view_poses: list[np.ndarray
         notes.setdefault(e.source, {}).setdefault(kind, []).append({f"{word}_to": split.plants[e.target].plant_id, "points": len(e.indices)})
         notes.setdefault(e.target, {}).setdefault(kind, []).append({f"{word}_from": split.plants[e.source].plant_id, "points": len(e.indices)})
     split = replace(split, plants=[replace(rp, mask=m) for rp, m in zip(split.plants, masks, strict=True)])
+    received: dict[int, list[np.ndarray]] = {}
+    if params.stray_leaves is not None and params.stray_leaves.join_pieces:
+        for kind, e in moves:
+            if kind == "stray_leaves":
+                received.setdefault(e.target, []).append(points[e.indices])
     for i in notes:
-        done[i] = measure(i, split.plants[i])
+        join = continuation_join(received[i], split.plants[i].foot_xy, params.stray_leaves) if i in received else None
+        done[i] = measure(i, split.plants[i], join)
     plants = [pt for _, pt in done]
     for i, by_kind in notes.items():
         for kind, moved in by_kind.items():

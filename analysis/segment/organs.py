@@ -59,7 +59,7 @@ Labels follow the simulator's contract (docs/sim.md): 0 scene/unassigned, 1 stem
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -195,6 +195,20 @@ class OrganSegmentation:
     @property
     def stem_mask(self) -> np.ndarray:
         return self.labels == LABEL_STEM
+
+
+def join_leaves(seg: OrganSegmentation, keep: int, drop: int) -> OrganSegmentation:
+    """``seg`` with leaf ``drop`` (1-based, bottom-up) made part of leaf ``keep``; the leaves above
+    ``drop`` move down one index. For pieces of one leaf that the segmentation could not join
+    (a top-down view's hidden middle: segment.row.stray_leaves)."""
+    if keep == drop or not (1 <= keep <= seg.leaf_count and 1 <= drop <= seg.leaf_count):
+        msg = f"cannot join leaf {drop} into leaf {keep} of a segmentation with {seg.leaf_count} leaves"
+        raise ValueError(msg)
+    lab = seg.labels.copy()
+    lab[lab == leaf_label(drop)] = leaf_label(keep)
+    lab[lab > leaf_label(drop)] -= 1
+    z = tuple(v for i, v in enumerate(seg.insertions_z, start=1) if i != drop)
+    return replace(seg, labels=lab, insertions_z=z, leaf_count=seg.leaf_count - 1)
 
 
 def _circle(xy: np.ndarray) -> tuple[np.ndarray, float] | None:

@@ -740,6 +740,10 @@ class StrayLeafParams:
     split_share: float = 0.2
     split_near_m: float = 0.03
     split_min_points: int = 100
+    # a piece moved is joined to the target's leaf it continues (continuation_join)
+    join_pieces: bool = True
+    join_band_share: float = 0.5
+    join_min_start_m: float = 0.05  # a piece that starts nearer its new plant's foot is a whole leaf
 
 
 def _line_xy(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
@@ -780,10 +784,10 @@ def stray_leaves(points: np.ndarray, split: RowSplit, labels: list[np.ndarray], 
     own foot, 17 mm from R320_4's: under the ratio) and R340_6's leaf 4 (on the line of two feet).
     The fused-blade rule splits 3 leaves on those rows: R300_3's leaf 2 and R300_4's leaf 7, of
     whose moved parts 99 % were the neighbour's, and R320_1's leaf 1, 55 %.
-    Off by default (``AnalyzeParams.stray_leaves``): the pieces moved are often the outer parts of
-    leaves whose inner parts the target plant already holds (R300_5's leaves 5 and 7 are the tips
-    of R300_4's leaves 3 and 5), and they stay separate leaves there (docs/traits.md: plant traits
-    better, per-leaf figures worse)."""
+    The pieces moved are often the outer parts of leaves whose inner parts the target plant already
+    holds (R300_5's leaves 5 and 7 are the tips of R300_4's leaves 3 and 5); the caller joins them
+    (:func:`continuation_join`). Off by default (``AnalyzeParams.stray_leaves``; docs/traits.md):
+    the plant traits read better, but area per leaf over all 80 benchmark plants 5.84 -> 6.10 %."""
     pts = np.asarray(points, dtype=np.float64)
     idx = [np.flatnonzero(rp.mask) for rp in split.plants]
     feet = np.array([rp.foot_xy for rp in split.plants], dtype=np.float64)
@@ -825,15 +829,75 @@ def stray_leaves(points: np.ndarray, split: RowSplit, labels: list[np.ndarray], 
 _DIRECTIONS = np.radians(np.arange(0.0, 360.0, 1.0))
 
 
-def _ray(xy: np.ndarray, foot: np.ndarray, width: float) -> np.ndarray:
-    """Mask of the points within ``width`` of the ray from ``foot`` (in 1 deg steps) that holds
-    the most of them: the band a straight blade leaving a stem there would cover."""
+def _ray_direction(xy: np.ndarray, foot: np.ndarray, width: float) -> np.ndarray:
+    """Unit direction of the ray from ``foot`` (in 1 deg steps) that holds the most of the points
+    within ``width``: the band a straight blade leaving a stem there would cover."""
     sub = xy[np.linspace(0, len(xy) - 1, min(len(xy), 4000)).astype(int)] - foot
     dirs = np.c_[np.cos(_DIRECTIONS), np.sin(_DIRECTIONS)]
     inl = (np.abs(sub @ np.c_[-dirs[:, 1], dirs[:, 0]].T) < width) & (sub @ dirs.T > 0)
-    u = dirs[int(inl.sum(axis=0).argmax())]
+    return dirs[int(inl.sum(axis=0).argmax())]
+
+
+def _in_band(xy: np.ndarray, foot: np.ndarray, u: np.ndarray, width: float) -> np.ndarray:
     d = xy - foot
     return (np.abs(d @ np.array([-u[1], u[0]])) < width) & (d @ u > 0)
+
+
+def _ray(xy: np.ndarray, foot: np.ndarray, width: float) -> np.ndarray:
+    """Mask of the points in the band of :func:`_ray_direction`."""
+    return _in_band(xy, foot, _ray_direction(xy, foot, width), width)
+
+
+def continuation_join(pieces: list[np.ndarray], foot_xy: np.ndarray, params: StrayLeafParams = StrayLeafParams()) -> Any:
+    """A ``measure_plant(join=...)`` hook for a plant that received ``pieces`` (their points) from
+    :func:`stray_leaves`: a piece moved is often the outer part of a leaf whose inner part the plant
+    holds already (the upper leaves hid the middle), and the segmentation finds it as a leaf of its
+    own. It is joined to the plant's leaf that lies in the band of the piece's ray from the plant's
+    foot (``join_band_share`` of its points), ends before the piece begins (radially, by 2 cm at
+    most past it) and comes nearest it, within the gap a joined leaf is measured across
+    (``traits.plant.JOINED_LEAF_GAP_M``)."""
+    from scipy.spatial import cKDTree
+
+    from phenorig.analysis.traits.plant import JOINED_LEAF_GAP_M
+
+    foot = np.asarray(foot_xy, dtype=np.float64)
+
+    def join(pts: np.ndarray, seg: Any) -> list[tuple[int, int]]:
+        lab = seg.labels
+        tree = cKDTree(pts)
+        pairs: list[tuple[int, int]] = []
+        for piece in pieces:
+            d, j = tree.query(piece, distance_upper_bound=1e-9)
+            own = lab[j[np.isfinite(d)]]
+            own = own[own >= 2]
+            if not len(own):
+                continue
+            p_lab = int(np.bincount(own).argmax())
+            p = pts[lab == p_lab]
+            if np.sum(own == p_lab) < 0.5 * len(p):
+                continue  # the label is more than the piece: a leaf of the plant's own that the piece touched
+            start = float(np.quantile(np.linalg.norm(p[:, :2] - foot, axis=1), 0.05))
+            if start < params.join_min_start_m:
+                continue  # it starts at the stem: a whole leaf, not the outer part of one
+            u = _ray_direction(p[:, :2], foot, params.ray_width_m)
+            ptree = cKDTree(p)
+            best: tuple[float, int] | None = None
+            for q_lab in np.unique(lab):
+                if q_lab < 2 or q_lab == p_lab:
+                    continue
+                q = pts[lab == q_lab]
+                if _in_band(q[:, :2], foot, u, params.ray_width_m).mean() < params.join_band_share:
+                    continue
+                if float(np.quantile(np.linalg.norm(q[:, :2] - foot, axis=1), 0.95)) > start + 0.02:
+                    continue
+                gap = float(ptree.query(q, distance_upper_bound=JOINED_LEAF_GAP_M)[0].min())
+                if np.isfinite(gap) and (best is None or gap < best[0]):
+                    best = (gap, int(q_lab))
+            if best is not None:
+                pairs.append((best[1] - 1, p_lab - 1))  # 1-based leaf indices (leaf_label(i) = i + 1)
+        return pairs
+
+    return join
 
 
 def _ray_split(xy: np.ndarray, a: int, feet: np.ndarray, params: StrayLeafParams) -> tuple[int, np.ndarray] | None:

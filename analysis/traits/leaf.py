@@ -88,6 +88,9 @@ class LeafParams:
     # a midrib is prolonged to the stem from its base point and from its first vertex this far along
     # it, whichever reaches lower (:func:`extend_to_stem`: the base point is often on a margin); 0: base point only
     stem_extension_start_m: float = 0.005
+    # a leaf in pieces (a top-down view's hidden middle) is measured across gaps up to this long
+    # (:func:`_bridges`); 0: its largest piece only. Set for the leaves segment.row.stray_leaves joins
+    bridge_gap_m: float = 0.0
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.lateral_noise_ratio) and self.lateral_noise_ratio >= 0):
@@ -125,15 +128,50 @@ class LeafTraits:
     provenance: dict = field(default_factory=dict)
 
 
-def _graph(points: np.ndarray, k: int) -> coo_matrix:
+def _graph(points: np.ndarray, k: int, bridge_m: float = 0.0) -> coo_matrix:
+    """The ``k``-nearest-neighbour graph of ``points``; with ``bridge_m`` its components are joined
+    by their shortest links up to that long (:func:`_bridges`)."""
     k = min(k, len(points) - 1)
     d, j = cKDTree(points).query(points, k=k + 1)
     i = np.repeat(np.arange(len(points)), k)
-    return coo_matrix((d[:, 1:].ravel() + 1e-12, (i, j[:, 1:].ravel())), shape=(len(points), len(points)))
+    w, a, b = d[:, 1:].ravel() + 1e-12, i, j[:, 1:].ravel()
+    if bridge_m > 0:
+        bw, ba, bb = _bridges(points, coo_matrix((w, (a, b)), shape=(len(points), len(points))), bridge_m)
+        w, a, b = np.r_[w, bw], np.r_[a, ba], np.r_[b, bb]
+    return coo_matrix((w, (a, b)), shape=(len(points), len(points)))
 
 
-def _main_component(points: np.ndarray, k: int) -> np.ndarray:
-    g = _graph(points, k)
+def _bridges(points: np.ndarray, g: coo_matrix, bridge_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lengths, from, to) of the links that join the components of graph ``g`` into one, shortest
+    first, each at most ``bridge_m`` long (Kruskal over the components' nearest pairs): a leaf
+    whose middle a top-down camera did not see comes in two pieces, and its midrib and strips run
+    across the gap (``LeafParams.bridge_gap_m``)."""
+    n, comp = connected_components(g, directed=False)
+    out_w: list[float] = []
+    out_a: list[int] = []
+    out_b: list[int] = []
+    while n > 1:
+        best = None
+        for c in range(n):
+            inside = np.flatnonzero(comp == c)
+            rest = np.flatnonzero(comp != c)
+            d, j = cKDTree(points[rest]).query(points[inside], distance_upper_bound=bridge_m)
+            if np.isfinite(d).any() and (best is None or d.min() < best[0]):
+                m = int(np.argmin(d))
+                best = (float(d[m]), int(inside[m]), int(rest[j[m]]))
+        if best is None:
+            break
+        out_w.append(best[0] + 1e-12)
+        out_a.append(best[1])
+        out_b.append(best[2])
+        comp[comp == comp[best[2]]] = comp[best[1]]
+        _, comp = np.unique(comp, return_inverse=True)
+        n = int(comp.max()) + 1
+    return np.asarray(out_w), np.asarray(out_a, dtype=np.int64), np.asarray(out_b, dtype=np.int64)
+
+
+def _main_component(points: np.ndarray, k: int, bridge_m: float = 0.0) -> np.ndarray:
+    g = _graph(points, k, bridge_m)
     _, comp = connected_components(g, directed=False)
     return comp == np.bincount(comp).argmax()
 
@@ -143,16 +181,16 @@ def base_point(points: np.ndarray, stem_xy: np.ndarray) -> int:
     return int(np.argmin(np.linalg.norm(points[:, :2] - stem_xy[None, :], axis=1)))
 
 
-def geodesic_distances(points: np.ndarray, index: int, k: int) -> np.ndarray:
+def geodesic_distances(points: np.ndarray, index: int, k: int, bridge_m: float = 0.0) -> np.ndarray:
     """Shortest-path distance over the ``k``-nearest-neighbour graph of ``points`` from point
-    ``index`` to every point (inf where not connected)."""
-    return dijkstra(_graph(points, k), directed=False, indices=index)
+    ``index`` to every point (inf where not connected; ``bridge_m``: :func:`_graph`)."""
+    return dijkstra(_graph(points, k, bridge_m), directed=False, indices=index)
 
 
 def geodesic_midrib(points: np.ndarray, base_idx: int, params: LeafParams, distances: np.ndarray | None = None) -> Midrib:
     """Midrib as the polyline of geodesic-bin centroids from the base to the geodesically farthest point.
     ``distances``: :func:`geodesic_distances` from ``base_idx``, when the caller has them already."""
-    g = geodesic_distances(points, base_idx, params.k) if distances is None else distances
+    g = geodesic_distances(points, base_idx, params.k, params.bridge_gap_m) if distances is None else distances
     ok = np.isfinite(g)
     g = np.where(ok, g, -1.0)
     tip_idx = int(np.argmax(g))
@@ -581,7 +619,7 @@ def leaf_traits(
     if len(vox.points) < 8:
         msg = f"leaf has only {len(vox.points)} cells of {params.voxel_m} m; it is too small to measure"
         raise TraitError(msg)
-    main = _main_component(vox.points, params.k)
+    main = _main_component(vox.points, params.k, params.bridge_gap_m)
     thin = vox.points[main]
     b = base_point(thin, np.asarray(stem_xy, dtype=np.float64))
     if params.midrib == "polynomial":

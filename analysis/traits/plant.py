@@ -10,12 +10,21 @@ so a batch keeps going (issue 8 "Bad input").
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from phenorig.analysis.errors import AnalysisError, NotObservableError
-from phenorig.analysis.segment.organs import LABEL_SCENE, LABEL_STEM, OrganParams, OrganSegmentation, leaf_label, segment_organs, stem_fit_mask
+from phenorig.analysis.segment.organs import (
+    LABEL_SCENE,
+    LABEL_STEM,
+    OrganParams,
+    OrganSegmentation,
+    join_leaves,
+    leaf_label,
+    segment_organs,
+    stem_fit_mask,
+)
 from phenorig.analysis.traits.canopy import (
     CanopyParams,
     canopy_breadth,
@@ -192,8 +201,19 @@ def plant_organ_params(params: PlantParams) -> OrganParams:
     return o
 
 
-def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str = "", session_id: str = "") -> PlantTraits:
-    """Segment ``cloud`` (numpy (N, 3) or an open3d PointCloud) into organs and measure every trait."""
+#: ``measure_plant(join=...)``: given the points and their segmentation, the (keep, drop) leaf
+#: pairs that are one leaf in pieces
+Join = Callable[[np.ndarray, OrganSegmentation], list[tuple[int, int]]]
+
+#: the longest gap a joined leaf's midrib and strips run across (LeafParams.bridge_gap_m)
+JOINED_LEAF_GAP_M = 0.10
+
+
+def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str = "", session_id: str = "",
+                  join: Join | None = None) -> PlantTraits:
+    """Segment ``cloud`` (numpy (N, 3) or an open3d PointCloud) into organs and measure every trait.
+    ``join`` names leaves the segmentation found in pieces (segment.row.stray_leaves); each is
+    measured across its gap (``JOINED_LEAF_GAP_M``)."""
     pts = _as_points(cloud)
     out = PlantTraits(plant_id=plant_id, session_id=session_id, n_points=len(pts))
     pts_ok = pts[np.isfinite(pts).all(axis=1)]
@@ -210,8 +230,21 @@ def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str
     labels = np.zeros(len(pts), dtype=np.int64)
     finite = np.isfinite(pts).all(axis=1)
     seg: OrganSegmentation | None = None
+    joined: set[int] = set()
     try:
         seg = segment_organs(pts_ok, organ_params)
+        if join is not None:
+            now = {i: i for i in range(1, seg.leaf_count + 1)}  # the found leaves' indices as leaves are joined
+            for keep, drop in join(pts_ok, seg):
+                k, d = now[keep], now[drop]
+                if k == d:
+                    continue
+                seg = join_leaves(seg, k, d)
+                now = {i: (k if j == d else j) for i, j in now.items()}
+                now = {i: j - 1 if j > d else j for i, j in now.items()}
+                joined = {j - 1 if j > d else j for j in joined} | {k - 1 if k > d else k}
+            if joined:
+                prov["joined_leaves"] = {"leaves": sorted(joined), "bridge_gap_m": JOINED_LEAF_GAP_M, "method": "segment.row.stray_leaves"}
         labels[finite] = seg.labels
         prov["segmentation"] = {"method": seg.method, "source": "stem ring tracking; leaves split by persistent geodesic tips (ToMATo, Chazal et al. 2013); seeds 001/002 Euclidean recovery", **seg.params}
     except AnalysisError as e:
@@ -243,7 +276,8 @@ def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str
         for i in range(1, seg.leaf_count + 1):
             # maize: (insertion height, stem top) for leaf.extend_down_stem (the youngest leaf's sheath)
             sheath = (seg.insertions_z[i - 1], seg.stem.top_z) if params.species == "maize" else None
-            lt = attempt(f"leaf {i}", lambda i=i, sh=sheath: leaf_traits(pts[labels == leaf_label(i)], centre, leaf_params, _radius_at(seg, i), sh))
+            lp = replace(leaf_params, bridge_gap_m=JOINED_LEAF_GAP_M) if i in joined else leaf_params
+            lt = attempt(f"leaf {i}", lambda i=i, sh=sheath, lp=lp: leaf_traits(pts[labels == leaf_label(i)], centre, lp, _radius_at(seg, i), sh))
             if lt is not None:
                 out.leaves.append(lt)
         if params.species == "maize":

@@ -34,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stray-leaves", action="store_true",
                         help="maize rows under a top-down camera: a leaf whose top-view line misses its own stem and points at a "
                              "neighbour's, or the part of a leaf fused with a neighbour's blade, goes to the neighbour (better plant "
-                             "traits, worse per-leaf figures; docs/traits.md)")
+                             "traits, area per leaf slightly worse; docs/traits.md)")
     parser.add_argument("--scheduler", metavar="tcp://HOST:8786", help="use an existing dask scheduler (default: a LocalCluster)")
     parser.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
     parser.add_argument("--memory-limit", help="per worker, e.g. 4GiB (default: 80%% of RAM shared out)")

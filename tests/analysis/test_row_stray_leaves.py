@@ -137,3 +137,97 @@ def test_the_analyze_command_turns_it_on() -> None:
     analyze.add_arguments(parser)
     assert analyze.analyze_params(parser.parse_args(["s.zarr", "--out", "o"])).stray_leaves is None
     assert analyze.analyze_params(parser.parse_args(["s.zarr", "--out", "o", "--stray-leaves"])).stray_leaves == StrayLeafParams()
+
+
+def _seg(labels: np.ndarray, insertions: tuple[float, ...]):
+    from phenorig.analysis.segment.organs import OrganSegmentation, Stem
+
+    stem = Stem(np.zeros(2), 0.05, 0.003, np.zeros((0, 4)))
+    return OrganSegmentation(labels, stem, insertions, len(insertions), "test", {})
+
+
+def test_join_leaves_merges_two_leaves_and_renumbers_the_rest() -> None:
+    from phenorig.analysis.segment.organs import join_leaves
+
+    seg = _seg(np.array([0, 1, 2, 3, 4, 5, 3, 2]), (0.01, 0.02, 0.03, 0.04))
+    out = join_leaves(seg, keep=1, drop=3)  # leaf 3 (label 4) becomes part of leaf 1 (label 2)
+    assert out.labels.tolist() == [0, 1, 2, 3, 2, 4, 3, 2]
+    assert out.insertions_z == (0.01, 0.02, 0.04) and out.leaf_count == 3
+    with pytest.raises(ValueError, match="cannot join leaf 5"):
+        join_leaves(seg, keep=1, drop=5)
+
+
+def test_a_leaf_in_two_pieces_is_measured_across_the_gap_when_asked() -> None:
+    """A strap 20 cm long whose middle 3 cm were not seen: its largest piece alone reads ~10 cm,
+    bridged it reads the whole 20 cm."""
+    from dataclasses import replace as dc_replace
+
+    from phenorig.analysis.traits.leaf import LeafParams, geodesic_distances, leaf_traits
+
+    rng = np.random.default_rng(3)
+    blade = strap(np.zeros(2), 0.0, 0.01, 0.21, rng, 20_000)
+    gap = (blade[:, 0] > 0.08) & (blade[:, 0] < 0.11)
+    pts = blade[~gap]
+    assert not np.isfinite(geodesic_distances(pts, 0, 10)).all()
+    assert np.isfinite(geodesic_distances(pts, 0, 10, bridge_m=0.05)).all()
+    alone = leaf_traits(pts, np.array([-0.01, 0.0]), LeafParams())
+    bridged = leaf_traits(pts, np.array([-0.01, 0.0]), dc_replace(LeafParams(), bridge_gap_m=0.05))
+    true_len = np.linalg.norm([0.20, 0.0, 0.2 * 0.2])
+    assert alone.length_m < 0.6 * true_len
+    assert bridged.length_m == pytest.approx(true_len, rel=0.08)
+
+
+def test_a_moved_outer_part_joins_the_leaf_it_continues() -> None:
+    from phenorig.analysis.segment.row import continuation_join
+
+    rng = np.random.default_rng(4)
+    inner, outer = strap(np.zeros(2), 30.0, 0.01, 0.10, rng, 2000), strap(np.zeros(2), 30.0, 0.13, 0.22, rng, 2000)
+    other = strap(np.zeros(2), 210.0, 0.01, 0.15, rng, 2000)
+    whole = strap(np.zeros(2), 120.0, 0.01, 0.15, rng, 2000)
+    pts = np.vstack([inner, other, outer, whole])
+    labels = np.repeat([2, 3, 4, 5], 2000)
+    seg = _seg(labels, (0.01, 0.02, 0.03, 0.04))
+    assert continuation_join([outer], np.zeros(2))(pts, seg) == [(1, 3)]  # leaf 3 (the outer part) joins leaf 1 (bottom-up, 1-based)
+    assert continuation_join([whole], np.zeros(2))(pts, seg) == []  # it starts at the stem: a leaf of its own
+    off_line = strap(np.zeros(2), 75.0, 0.13, 0.22, rng, 2000)  # no leaf of the plant on its ray
+    pts2 = np.vstack([inner, other, off_line, whole])
+    assert continuation_join([off_line], np.zeros(2))(pts2, seg) == []
+
+
+def test_measure_row_joins_a_leafs_outer_part_back_across_its_hidden_middle() -> None:
+    """B's longest leaf was seen in two parts (its middle hidden) and the split gave the outer part
+    to A. Moved back, it joins the inner part: B keeps 5 leaves and that leaf's length comes out
+    whole; without the join B counts it twice."""
+    from scipy.spatial import cKDTree
+
+    from phenorig.analysis.segment.row import StrayLeafParams as SLP
+    from phenorig.sim.truth import compute_truth
+
+    b = plant("maize", 5, 3)
+    pb, lb = sample(b, 40_000, 0.001, 1)
+    leaf = max(b.leaves, key=lambda lf: np.linalg.norm(np.diff(lf.midrib, axis=0), axis=1).sum())
+    along = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(leaf.midrib, axis=0), axis=1))]
+    _, k = cKDTree(leaf.midrib).query(pb)
+    on_leaf = lb == leaf_label(leaf.leaf_index)
+    frac = along[k] / along[-1]
+    hidden = on_leaf & (frac > 0.5) & (frac < 0.6)
+    outer = on_leaf & (frac >= 0.6)
+    pb, outer = pb[~hidden], outer[~hidden]
+    tip = leaf.midrib[-1, :2]
+    side = np.array([-tip[1], tip[0]]) / np.linalg.norm(tip)
+    foot_a = 0.8 * tip + 0.06 * side
+    pa, _ = sample(plant("maize", 4, 4), 30_000, 0.001, 2)
+    pa[:, :2] += foot_a
+    pts = np.vstack([pa, pb])
+    given = np.r_[np.zeros(len(pa), dtype=bool), outer]
+    a_mask = (np.arange(len(pts)) < len(pa)) | given
+    wrong = RowSplit([RowPlant("A", 0, float(foot_a[0]), foot_a, a_mask), RowPlant("B", 1, 0.0, np.zeros(2), ~a_mask)],
+                     np.array([1.0, 0.0]), "stem_geodesic", [])
+    views = np.array([_looking_down(x) for x in np.linspace(-0.3, 0.5, 17)])
+    _, apart = measure_row(pts, wrong, views, AnalyzeParams(leaf_ends=None, stray_leaves=SLP(join_pieces=False)))
+    assert [p.leaf_count for p in apart] == [4, 6]  # moved back, but counted as a leaf of its own
+    _, after = measure_row(pts, wrong, views, AnalyzeParams(leaf_ends=None, stray_leaves=SLP()))
+    assert [p.leaf_count for p in after] == [4, 5]
+    assert after[1].provenance["joined_leaves"]["leaves"] == [leaf.leaf_index]
+    true_len = next(t["length_m"] for t in compute_truth(b)["leaves"] if t["leaf_index"] == leaf.leaf_index)
+    assert after[1].leaves[leaf.leaf_index - 1].length_m == pytest.approx(true_len, rel=0.12)
