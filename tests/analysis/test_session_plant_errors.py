@@ -20,10 +20,10 @@ def test_an_unexpected_error_on_one_row_plant_fails_it_and_measures_the_others(t
     store = write_session_store(spec, tmp_path / "row")[0]
     real = session.measure_plant
 
-    def faulty(points, params, plant_id="", session_id=""):  # a bug in one plant's trait code
+    def faulty(points, params, plant_id="", session_id="", **kw):  # a bug in one plant's trait code
         if plant_id == "R1":
             raise IndexError("index -1 is out of bounds for axis 0 with size 0")
-        return real(points, params, plant_id=plant_id, session_id=session_id)
+        return real(points, params, plant_id=plant_id, session_id=session_id, **kw)
 
     monkeypatch.setattr(session, "measure_plant", faulty)
     res = analyze_session(store, tmp_path / "out", AnalyzeParams(species="maize"))
