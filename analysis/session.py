@@ -261,18 +261,16 @@ def measure_row(points: np.ndarray, split: RowSplit, view_poses: list[np.ndarray
         return split, [pt for _, pt in done]
     masks = [rp.mask.copy() for rp in split.plants]
     notes: dict[int, dict[str, list[dict[str, Any]]]] = {}
+    received: dict[int, list[np.ndarray]] = {}  # points of stray_leaves' pieces, per plant, for continuation_join
     for kind, e in moves:
         masks[e.source][e.indices] = False
         masks[e.target][e.indices] = True
         word = _MOVES[kind][1]
         notes.setdefault(e.source, {}).setdefault(kind, []).append({f"{word}_to": split.plants[e.target].plant_id, "points": len(e.indices)})
         notes.setdefault(e.target, {}).setdefault(kind, []).append({f"{word}_from": split.plants[e.source].plant_id, "points": len(e.indices)})
+        if kind == "stray_leaves" and params.stray_leaves is not None and params.stray_leaves.join_pieces:
+            received.setdefault(e.target, []).append(points[e.indices])
     split = replace(split, plants=[replace(rp, mask=m) for rp, m in zip(split.plants, masks, strict=True)])
-    received: dict[int, list[np.ndarray]] = {}
-    if params.stray_leaves is not None and params.stray_leaves.join_pieces:
-        for kind, e in moves:
-            if kind == "stray_leaves":
-                received.setdefault(e.target, []).append(points[e.indices])
     for i in notes:
         join = continuation_join(received[i], split.plants[i].foot_xy, params.stray_leaves) if i in received else None
         done[i] = measure(i, split.plants[i], join)

@@ -750,8 +750,7 @@ def _line_xy(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
     """(centre, unit direction, lowest and highest coordinate along it) of the principal line of
     2-D points."""
     c = xy.mean(axis=0)
-    _, vec = np.linalg.eigh(np.cov((xy - c).T))
-    u = vec[:, -1]
+    u = _row_direction(xy)
     t = (xy - c) @ u
     return c, u, float(t.min()), float(t.max())
 

@@ -147,26 +147,33 @@ def _bridges(points: np.ndarray, g: coo_matrix, bridge_m: float) -> tuple[np.nda
     whose middle a top-down camera did not see comes in two pieces, and its midrib and strips run
     across the gap (``LeafParams.bridge_gap_m``)."""
     n, comp = connected_components(g, directed=False)
+
+    def nearest(c: int) -> tuple[float, int, int] | None:
+        """Component ``c``'s shortest link to another, within ``bridge_m``."""
+        inside, rest = np.flatnonzero(comp == c), np.flatnonzero(comp != c)
+        d, j = cKDTree(points[rest]).query(points[inside], distance_upper_bound=bridge_m)
+        if not np.isfinite(d).any():
+            return None
+        m = int(np.argmin(d))
+        return float(d[m]), int(inside[m]), int(rest[j[m]])
+
+    # a component's shortest link stays its shortest while two others merge: only the merged one's is new
+    links = {c: nearest(c) for c in range(n)} if n > 1 else {}
     out_w: list[float] = []
     out_a: list[int] = []
     out_b: list[int] = []
-    while n > 1:
-        best = None
-        for c in range(n):
-            inside = np.flatnonzero(comp == c)
-            rest = np.flatnonzero(comp != c)
-            d, j = cKDTree(points[rest]).query(points[inside], distance_upper_bound=bridge_m)
-            if np.isfinite(d).any() and (best is None or d.min() < best[0]):
-                m = int(np.argmin(d))
-                best = (float(d[m]), int(inside[m]), int(rest[j[m]]))
-        if best is None:
+    while len(links) > 1:
+        found = [(lk, c) for c, lk in links.items() if lk is not None]
+        if not found:
             break
-        out_w.append(best[0] + 1e-12)
-        out_a.append(best[1])
-        out_b.append(best[2])
-        comp[comp == comp[best[2]]] = comp[best[1]]
-        _, comp = np.unique(comp, return_inverse=True)
-        n = int(comp.max()) + 1
+        (w, a, b), _ = min(found, key=lambda t: t[0][0])
+        out_w.append(w + 1e-12)
+        out_a.append(a)
+        out_b.append(b)
+        keep, gone = int(comp[a]), int(comp[b])
+        comp[comp == gone] = keep
+        del links[gone]
+        links[keep] = nearest(keep) if len(links) > 1 else None
     return np.asarray(out_w), np.asarray(out_a, dtype=np.int64), np.asarray(out_b, dtype=np.int64)
 
 

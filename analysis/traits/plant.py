@@ -235,6 +235,7 @@ def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str
         seg = segment_organs(pts_ok, organ_params)
         if join is not None:
             now = {i: i for i in range(1, seg.leaf_count + 1)}  # the found leaves' indices as leaves are joined
+            kept: list[int] = []
             for keep, drop in join(pts_ok, seg):
                 k, d = now[keep], now[drop]
                 if k == d:
@@ -242,7 +243,8 @@ def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str
                 seg = join_leaves(seg, k, d)
                 now = {i: (k if j == d else j) for i, j in now.items()}
                 now = {i: j - 1 if j > d else j for i, j in now.items()}
-                joined = {j - 1 if j > d else j for j in joined} | {k - 1 if k > d else k}
+                kept.append(keep)
+            joined = {now[k] for k in kept}
             if joined:
                 prov["joined_leaves"] = {"leaves": sorted(joined), "bridge_gap_m": JOINED_LEAF_GAP_M, "method": "segment.row.stray_leaves"}
         labels[finite] = seg.labels
