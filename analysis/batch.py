@@ -177,7 +177,7 @@ def _local_path(store: str) -> str:
 
 def params_digest(params: Any) -> str:
     """A digest of the analysis parameters (their dataclass repr), kept in each session's marker:
-    outputs made with other parameters (``--species``, ``--crop-radius``, ``--stray-leaves``) are
+    outputs made with other parameters (``--species``, ``--crop-radius``, ``--no-stray-leaves``) are
     not up to date for a resume."""
     import hashlib
 

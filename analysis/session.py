@@ -28,8 +28,10 @@ from phenorig.analysis.segment.row import (
     RowPlant,
     RowSplit,
     StrayLeafParams,
+    apply_partial_leaves,
     apply_unobservable,
     continuation_join,
+    hidden_base_leaves,
     nadir_unobservable,
     neighbour_leaf_ends,
     row_plant_params,
@@ -51,9 +53,9 @@ class AnalyzeParams:
     species: str | None = None  # None: from the store's config (sim spec) or metadata, else maize
     inter_row_m: float = 0.75  # row spacing for the leaf area index (seed 004 §2.2: 0.75 m)
     leaf_ends: LeafEndParams | None = field(default_factory=LeafEndParams)  # rows: neighbours' leaf ends back to them; None: off
-    # top-down maize rows: a leaf whose top-view line points at another plant's stem goes there (stray_leaves); None: off.
-    # Off by default: docs/traits.md, "Leaves the split gave to the wrong plant under a top-down camera"
-    stray_leaves: StrayLeafParams | None = None
+    # top-down maize rows: a leaf whose top-view line points at another plant's stem goes there (stray_leaves); None: off
+    # (docs/traits.md, "Leaves the split gave to the wrong plant under a top-down camera")
+    stray_leaves: StrayLeafParams | None = field(default_factory=StrayLeafParams)
     preview: bool = True
 
 
@@ -226,9 +228,11 @@ def measure_row(points: np.ndarray, split: RowSplit, view_poses: list[np.ndarray
     views, and, under top-down cameras only (``top_down_view``), the stem traits the canopy hid
     reported as not observable (seed 003's nadir mount sees the lower stem of few plants). A leaf
     the split cut off a neighbour's (``neighbour_leaf_ends``) goes back to that neighbour, and,
-    under top-down cameras with ``params.stray_leaves``, so does a whole maize leaf whose top-view
-    line points at the neighbour's stem (``stray_leaves``); both plants are measured again. Returns
-    the split with the plants' final masks, and the plants."""
+    under top-down cameras (``params.stray_leaves``), so does a whole maize leaf whose top-view
+    line points at the neighbour's stem (``stray_leaves``); both plants are measured again, and
+    looked at again (``StrayLeafParams.rounds``). A maize leaf whose base such a view hid is
+    reported partial (``hidden_base_leaves``). Returns the split with the plants' final masks, and
+    the plants."""
     species = species or {"*": params.species or params.plant.species}
     nadir = top_down_view(view_poses)
     positions = [p.position_m for p in split.plants]
@@ -241,6 +245,8 @@ def measure_row(points: np.ndarray, split: RowSplit, view_poses: list[np.ndarray
         pt = _measure(own, pp, rp.plant_id, session_id, join)
         if nadir:
             apply_unobservable(pt, nadir_unobservable(own, rp.foot_xy))
+            if pp.species == "maize" and pt.labels is not None:
+                apply_partial_leaves(pt, hidden_base_leaves(own, pt.labels, rp.foot_xy))
         pt.position_m = rp.position_m
         pt.provenance["position_m"] = {"method": split.method, "source": "seed 003 §2.3 (density clustering + bbox merge)" if split.method == "density_bbox" else "stem feet + geodesic assignment"}
         return pp, pt
@@ -248,36 +254,46 @@ def measure_row(points: np.ndarray, split: RowSplit, view_poses: list[np.ndarray
     done = [measure(i, rp) for i, rp in enumerate(split.plants)]
     if len(split.plants) < 2:
         return split, [pt for _, pt in done]
-    labels = [pt.labels if pt.labels is not None else np.zeros(int(rp.mask.sum()), dtype=np.int64) for rp, (_, pt) in zip(split.plants, done, strict=True)]
-    moves: list[tuple[str, LeafEnd]] = []
-    if params.leaf_ends is not None:
-        ends = neighbour_leaf_ends(points, split, labels, [plant_organ_params(pp) for pp, _ in done], [pt.leaf_count for _, pt in done], params.leaf_ends)
-        moves += [("leaf_ends", e) for e in ends]
-    if nadir and params.stray_leaves is not None:
-        skip = np.concatenate([e.indices for _, e in moves]) if moves else None
-        maize = [pp.species == "maize" for pp, _ in done]
-        moves += [("stray_leaves", e) for e in stray_leaves(points, split, labels, maize, params.stray_leaves, skip)]
-    if not moves:
-        return split, [pt for _, pt in done]
-    masks = [rp.mask.copy() for rp in split.plants]
     notes: dict[int, dict[str, list[dict[str, Any]]]] = {}
     received: dict[int, list[np.ndarray]] = {}  # points of stray_leaves' pieces, per plant, for continuation_join
-    for kind, e in moves:
-        masks[e.source][e.indices] = False
-        masks[e.target][e.indices] = True
-        word = _MOVES[kind][1]
-        notes.setdefault(e.source, {}).setdefault(kind, []).append({f"{word}_to": split.plants[e.target].plant_id, "points": len(e.indices)})
-        notes.setdefault(e.target, {}).setdefault(kind, []).append({f"{word}_from": split.plants[e.source].plant_id, "points": len(e.indices)})
-        if kind == "stray_leaves" and params.stray_leaves is not None and params.stray_leaves.join_pieces:
-            received.setdefault(e.target, []).append(points[e.indices])
-    split = replace(split, plants=[replace(rp, mask=m) for rp, m in zip(split.plants, masks, strict=True)])
-    for i in notes:
-        join = continuation_join(received[i], split.plants[i].foot_xy, params.stray_leaves) if i in received else None
-        done[i] = measure(i, split.plants[i], join)
+    moved = np.zeros(len(points), dtype=bool)
+    # stray_leaves again on the plants measured anew: a moved piece changes both plants'
+    # segmentations, and a neighbour's blade that was one leaf with the own can come out as a leaf
+    # of its own that points at the neighbour (R300_4's part of R300_5's leaf 8)
+    rounds = max(1, params.stray_leaves.rounds) if nadir and params.stray_leaves is not None else 1
+    for k in range(rounds):
+        labels = [pt.labels if pt.labels is not None else np.zeros(int(rp.mask.sum()), dtype=np.int64) for rp, (_, pt) in zip(split.plants, done, strict=True)]
+        moves: list[tuple[str, LeafEnd]] = []
+        if k == 0 and params.leaf_ends is not None:
+            ends = neighbour_leaf_ends(points, split, labels, [plant_organ_params(pp) for pp, _ in done], [pt.leaf_count for _, pt in done], params.leaf_ends)
+            moves += [("leaf_ends", e) for e in ends]
+        if nadir and params.stray_leaves is not None:
+            for _, e in moves:
+                moved[e.indices] = True
+            maize = [pp.species == "maize" for pp, _ in done]
+            moves += [("stray_leaves", e) for e in stray_leaves(points, split, labels, maize, params.stray_leaves, np.flatnonzero(moved))]
+        if not moves:
+            break
+        masks = [rp.mask.copy() for rp in split.plants]
+        changed: set[int] = set()
+        for kind, e in moves:
+            masks[e.source][e.indices] = False
+            masks[e.target][e.indices] = True
+            moved[e.indices] = True
+            changed |= {e.source, e.target}
+            word = _MOVES[kind][1]
+            notes.setdefault(e.source, {}).setdefault(kind, []).append({f"{word}_to": split.plants[e.target].plant_id, "points": len(e.indices)})
+            notes.setdefault(e.target, {}).setdefault(kind, []).append({f"{word}_from": split.plants[e.source].plant_id, "points": len(e.indices)})
+            if kind == "stray_leaves" and params.stray_leaves is not None and params.stray_leaves.join_pieces:
+                received.setdefault(e.target, []).append(points[e.indices])
+        split = replace(split, plants=[replace(rp, mask=m) for rp, m in zip(split.plants, masks, strict=True)])
+        for i in sorted(changed):  # a moved piece is never moved again (skip), so a plant holds all it received
+            join = continuation_join(received[i], split.plants[i].foot_xy, params.stray_leaves) if i in received else None
+            done[i] = measure(i, split.plants[i], join)
     plants = [pt for _, pt in done]
     for i, by_kind in notes.items():
-        for kind, moved in by_kind.items():
-            plants[i].provenance[f"row_split_{kind}"] = {"moved": moved, "method": _MOVES[kind][0]}
+        for kind, entries in by_kind.items():
+            plants[i].provenance[f"row_split_{kind}"] = {"moved": entries, "method": _MOVES[kind][0]}
     return split, plants
 
 

@@ -157,7 +157,7 @@ def _tag(case: dict[str, Any]) -> str:
 
 
 def _analyze_params(stray_leaves: bool, **kw: Any) -> Any:
-    """``AnalyzeParams`` with ``stray_leaves`` on or off (``--stray-leaves``)."""
+    """``AnalyzeParams`` with ``stray_leaves`` on (the default) or off (``--no-stray-leaves``)."""
     from phenorig.analysis.segment.row import StrayLeafParams
     from phenorig.analysis.session import AnalyzeParams
 
@@ -165,7 +165,7 @@ def _analyze_params(stray_leaves: bool, **kw: Any) -> Any:
 
 
 def _run_case_stores(case: dict[str, Any], work: str, views: int, resolution: tuple[int, int] | None = None,
-                     stray_leaves: bool = False) -> dict[str, Any]:
+                     stray_leaves: bool = True) -> dict[str, Any]:
     from phenorig.analysis.session import analyze_session
     from phenorig.sim.writers import write_session_store
 
@@ -236,7 +236,7 @@ def _read_ply_xyz(path: Path) -> np.ndarray:
 
 
 def _run_case_clouds(case: dict[str, Any], work: str, leaf_area: str | None, margin_mm: dict[str, float] | None = None,
-                     stray_leaves: bool = False) -> dict[str, Any]:
+                     stray_leaves: bool = True) -> dict[str, Any]:
     from phenorig.analysis.traits.plant import PlantParams, measure_plant
 
     tag = _tag(case)
@@ -261,7 +261,7 @@ def _run_case_clouds(case: dict[str, Any], work: str, leaf_area: str | None, mar
     return {"case": case, "rows": rows, "t_analyze_s": time.perf_counter() - t0}
 
 
-def _row_from_cloud(case: dict[str, Any], ply: Path, sim_dir: Path, params: Any, stray_leaves: bool = False) -> list[dict[str, Any]]:
+def _row_from_cloud(case: dict[str, Any], ply: Path, sim_dir: Path, params: Any, stray_leaves: bool = True) -> list[dict[str, Any]]:
     """Clouds mode on a row: the fused row cloud of an earlier stores run, split again into plants
     (ids in the spec's order, as the session metadata lists them) and measured."""
     from phenorig.analysis.segment.row import split_row
@@ -364,6 +364,10 @@ def _compare(case: dict[str, Any], p: Any, truth: dict[str, Any] | None, offset:
     row["leaf_count"] = (p.leaf_count, truth["leaf_count"])
     pairs = _match_leaves(p.leaves, truth["leaves"], offset, invariant)
     row["leaves"] = [{k: (getattr(lt, k), t[k]) for k in LEAF_TRAITS} for lt, t in pairs]
+    for lf, (lt, t) in zip(row["leaves"], pairs, strict=True):
+        if lt.status != "ok":  # reported partial (its base hidden): the seen part's values, against the truth
+            seen = lt.provenance.get("partial", {}).get("seen", {})
+            lf["partial"] = {k: (seen.get(k), t[k]) for k in ("length_m", "max_width_m", "area_m2")}
     if invariant and pairs:  # azimuths up to the frame's rotation about z: remove the circular median offset
         d = np.array([(lf["azimuth_deg"][0] - lf["azimuth_deg"][1] + 180) % 360 - 180 for lf in row["leaves"]])
         rot = float(np.degrees(np.angle(np.mean(np.exp(1j * np.radians(d))))))
@@ -402,7 +406,9 @@ def _visibility_stats(vis: list[dict[str, Any]]) -> dict[str, Any]:
         frac = np.array([lf[f"{what}_fraction"] for v in vis for lf in v["leaves"]])
         out[what] = {"leaf_area_pct": float(100 * np.median(share)), "leaf_area_min_pct": float(100 * share.min()),
                      "tla_mape_pct": float(100 * np.mean(1 - share)), "area_mape_pct": float(100 * np.mean(1 - frac)),
-                     "leaves": int(len(frac)), "leaves_under_half": int(np.sum(frac < 0.5))}
+                     "leaves": int(len(frac)), "leaves_under_half": int(np.sum(frac < 0.5)),
+                     # a count from what was seen cannot be sure of a leaf it saw under half of
+                     "plants_with_leaf_under_half": int(sum(any(lf[f"{what}_fraction"] < 0.5 for lf in v["leaves"]) for v in vis))}
     if "recorded" in out:  # how often: a blade recorded in one or two frames fuses into a sparse, noisy sheet
         frames = np.array([lf["recorded_frames"] for v in vis for lf in v["leaves"]])
         out["recorded"] |= {"frames_median": float(np.median(frames)), "leaves_under_3_frames": int(np.sum(frames < 3)),
@@ -441,6 +447,10 @@ def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
         s["leaves_matched"] = len(leaves)
         for k in ("length_m", "max_width_m", "area_m2"):
             s[k] = _stats([lf[k] for lf in leaves])
+        part = [lf["partial"] for lf in leaves if "partial" in lf]
+        if part:  # matched leaves reported partial: out of the length / width / area figures, their seen parts' ratios
+            s["partial_leaves"] = {"n": len(part), **{f"seen_{k}_median_ratio": float(np.median([a / b for a, b in (p[k] for p in part) if a is not None and b]))
+                                                      for k in ("length_m", "max_width_m", "area_m2")}}
         s["inclination_deg"] = _angle_stats([lf["inclination_deg"] for lf in leaves])
         s["azimuth_deg"] = _angle_stats([lf["azimuth_deg"] for lf in leaves])
         if g != "all" and rs and all("visibility" in r for r in rs):
@@ -559,7 +569,7 @@ def print_per_plant(results: list[dict[str, Any]]) -> None:
 
 def print_report(summary: dict[str, Any], meta: dict[str, Any]) -> None:
     held = f", seeds + {meta['seed_offset']} (held out)" if meta.get("seed_offset") else ""
-    stray = ", stray leaves moved" if meta.get("stray_leaves") else ""
+    stray = "" if meta.get("stray_leaves", True) else ", stray leaves not moved (--no-stray-leaves)"
     print(f"accuracy benchmark — mode {meta['mode']}, {meta['plants']} plants{held}{stray}, {meta['elapsed_s']:.0f} s")
     for g, s in summary.items():
         if g == "failed":
@@ -581,6 +591,11 @@ def print_report(summary: dict[str, Any], meta: dict[str, Any]) -> None:
         lc = s["leaf_count"]
         print(f"  {'leaf_count exact %':<28}{lc['n']:>4}{'':>8}{'':>11} {_fmt(lc['exact_pct'], True):>7}{'':>8}  >= 95 %{' PASS' if lc['exact_pct'] >= 95 else ' MISS':<7}"
               f"{'':>20}  found {lc['found']} / true {lc['true']}; seed: {GOALS['leaf_count'][2]}")
+        if "partial_leaves" in s:
+            pl = s["partial_leaves"]
+            print(f"  {'partial leaves':<28}{pl['n']:>4}  matched leaves reported with their base hidden (segment.row.hidden_base_leaves), not in the"
+                  f" length/width/area rows; their seen parts read a median {pl['seen_length_m_median_ratio']:.2f} / {pl['seen_max_width_m_median_ratio']:.2f}"
+                  f" / {pl['seen_area_m2_median_ratio']:.2f} of the true length / width / area")
         for k in ("inclination_deg", "azimuth_deg"):
             st = s[k]
             print(f"  {k:<28}{st.get('n', 0):>4}{'':>8}{_fmt(st.get('rmse')):>11}  median |err| {_fmt(st.get('median_abs_deg'), True)} deg")
@@ -591,7 +606,8 @@ def print_report(summary: dict[str, Any], meta: dict[str, Any]) -> None:
                          f" {v['frame_step']} looked at), {v['leaves_under_3_frames']} leaves in under 3") if "frames_median" in v else ""
                 print(f"  {label} {v['leaf_area_pct']:.1f} % of the true leaf area (median plant, least {v['leaf_area_min_pct']:.1f} %);"
                       f" measuring exactly that reads total leaf area MAPE {v['tla_mape_pct']:.2f} %, area per leaf {v['area_mape_pct']:.2f} %;"
-                      f" {v['leaves_under_half']} of {v['leaves']} leaves under half{often} (sim/visibility.py)")
+                      f" {v['leaves_under_half']} of {v['leaves']} leaves under half (on {v['plants_with_leaf_under_half']} of"
+                      f" {s['plants']} plants){often} (sim/visibility.py)")
     if summary["failed"]:
         print(f"\nnot ok ({len(summary['failed'])}):")
         for f in summary["failed"][:20]:
@@ -618,7 +634,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed-offset", type=int, default=0, metavar="K",
                     help="move every simulator seed by K: the same plan on plants no setting was tuned on (e.g. 20)")
     ap.add_argument("--jobs", type=int, default=1)
-    ap.add_argument("--stray-leaves", action="store_true", help="stores/clouds modes: AnalyzeParams.stray_leaves on (phenorig analyze --stray-leaves)")
+    ap.add_argument("--stray-leaves", action=argparse.BooleanOptionalAction, default=True,
+                    help="stores/clouds modes: AnalyzeParams.stray_leaves (default on; --no-stray-leaves as phenorig analyze --no-stray-leaves)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--per-plant", action="store_true", help="also print one diagnostics line per plant (leaf matches, stem diameter)")
     ap.add_argument("--plots", default=None, metavar="DIR", help="write estimate-vs-truth figures (plant_traits.png, leaf_traits.png, leaf_count.png) into DIR")

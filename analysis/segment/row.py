@@ -431,6 +431,11 @@ class ObservabilityParams:
     # (:data:`NADIR_DIAMETER_WHY`); True: measured whenever the lower stem is seen
     nadir_stem_diameter: bool = False
     max_tilt_deg: float = 30.0  # a view within this of straight down is a top-down view
+    # a maize leaf whose inner end (this quantile of its points' top-view distances from the plant's
+    # foot) lies this far out has its base hidden: length, width and area not observable
+    # (hidden_base_leaves); 0: off
+    hidden_base_m: float = 0.05
+    hidden_base_quantile: float = 0.05
 
 
 NADIR_STEM_TRAITS = ("stem_diameter_m", "stem_height_m")
@@ -555,6 +560,63 @@ def apply_unobservable(traits: Any, reasons: dict[str, str]) -> None:
     traits.problems = kept + [f"{name}: {why}" for name, why in reasons.items()]
     if not str(traits.status).startswith("failed"):
         traits.status = "partial: " + "; ".join(traits.problems)
+
+
+def hidden_base_leaves(points: np.ndarray, labels: np.ndarray, foot_xy: np.ndarray,
+                       params: ObservabilityParams = ObservabilityParams()) -> dict[int, float]:
+    """The leaves of one maize plant of a row seen from above whose base the view did not show:
+    organ label -> how far from the plant's foot (top view) the leaf's points begin.
+
+    A maize leaf leaves the stem at a node, and its sheath wraps the stem, so a blade seen whole
+    begins within a stem radius and the stem's lean of the foot's vertical axis. From straight above
+    the upper leaves hide the lower ones' inner parts (and the split's moved pieces are often the
+    outer parts of leaves, ``stray_leaves``): what the segmentation finds then is the leaf's outer
+    part, whose length, width and area are a fraction of the leaf's. On the benchmark's six top-down
+    rows (seed offsets 0, 20, 40; clouds mode, ``--stray-leaves``) 37 of 243 found leaves began 5 cm
+    or more from their foot; their areas read a median 0.61 of their true leaves' (0.09-1.58, one
+    within 10 %), lengths 0.86 and widths 0.73, and the seed 004 eq. 1 model of the hidden part
+    (0.75 L W of the seen length and width) a median 0.59: the widest part is the hidden middle.
+    The 206 that began nearer read a median 1.01. Those 37 are reported with their length, width and area not observable
+    (:func:`apply_partial_leaves`), and still counted."""
+    if params.hidden_base_m <= 0:
+        return {}
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    lab = np.asarray(labels)
+    foot = np.asarray(foot_xy, dtype=np.float64)[:2]
+    out: dict[int, float] = {}
+    for label in np.unique(lab[lab >= 2]):
+        r = np.linalg.norm(pts[lab == label, :2] - foot, axis=1)
+        start = float(np.quantile(r, params.hidden_base_quantile))
+        if start >= params.hidden_base_m:
+            out[int(label)] = start
+    return out
+
+
+def apply_partial_leaves(traits: Any, starts: dict[int, float], params: ObservabilityParams = ObservabilityParams()) -> None:
+    """Report the leaves of ``starts`` (from :func:`hidden_base_leaves`, by organ label) on one
+    plant's traits (``PlantTraits``) as partial: their length, width and areas become NaN, the seen
+    part's values go to the leaf's provenance (``partial``) and its status says why. The plant's
+    total leaf area keeps the seen parts' areas (what was seen of the canopy; its provenance says
+    so), and the leaf count counts the leaves."""
+    if not starts:
+        return
+    nan = float("nan")
+    partial: list[int] = []
+    for k, lt in enumerate(traits.leaves):
+        start = starts.get(lt.segment_label)
+        if start is None:
+            continue
+        why = (f"partial: its base is hidden from the top-down view (it begins {start * 1000:.0f} mm from the stem foot, "
+               f"ObservabilityParams.hidden_base_m {params.hidden_base_m * 1000:.0f} mm); length, width and area not observable")
+        seen = {"length_m": lt.length_m, "max_width_m": lt.max_width_m, "area_m2": lt.area_m2}
+        traits.leaves[k] = replace(lt, length_m=nan, max_width_m=nan, area_m2=nan, area_lxw_m2=nan, area_075lxw_m2=nan, status=why,
+                                   provenance={**lt.provenance, "partial": {"reason": why, "begins_from_foot_m": round(start, 4), "seen": seen}})
+        partial.append(k + 1)
+    if partial:
+        traits.provenance["partial_leaves"] = {"leaves": partial, "method": "segment.row.hidden_base_leaves",
+                                               "hidden_base_m": params.hidden_base_m, "quantile": params.hidden_base_quantile}
+        if isinstance(traits.provenance.get("total_leaf_area_m2"), dict):
+            traits.provenance["total_leaf_area_m2"]["partial_leaves"] = "the seen part's area of each"
 
 
 @dataclass(frozen=True)
@@ -744,6 +806,7 @@ class StrayLeafParams:
     join_pieces: bool = True
     join_band_share: float = 0.5
     join_min_start_m: float = 0.05  # a piece that starts nearer its new plant's foot is a whole leaf
+    rounds: int = 2  # passes: the plants a pass changed are measured anew and looked at again
 
 
 def _line_xy(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
@@ -785,8 +848,9 @@ def stray_leaves(points: np.ndarray, split: RowSplit, labels: list[np.ndarray], 
     whose moved parts 99 % were the neighbour's, and R320_1's leaf 1, 55 %.
     The pieces moved are often the outer parts of leaves whose inner parts the target plant already
     holds (R300_5's leaves 5 and 7 are the tips of R300_4's leaves 3 and 5); the caller joins them
-    (:func:`continuation_join`). Off by default (``AnalyzeParams.stray_leaves``; docs/traits.md):
-    the plant traits read better, but area per leaf over all 80 benchmark plants 5.84 -> 6.10 %."""
+    (:func:`continuation_join`). On by default (``AnalyzeParams.stray_leaves``; docs/traits.md);
+    the moved parts that match true leaves are mostly outer parts whose base is hidden, reported
+    partial (:func:`hidden_base_leaves`)."""
     pts = np.asarray(points, dtype=np.float64)
     idx = [np.flatnonzero(rp.mask) for rp in split.plants]
     feet = np.array([rp.foot_xy for rp in split.plants], dtype=np.float64)

@@ -126,6 +126,8 @@ class LeafTraits:
     midrib: np.ndarray
     outline: np.ndarray  # (S, 2, 3) left/right chord ends per slice, NaN rows for empty slices
     provenance: dict = field(default_factory=dict)
+    segment_label: int = 0  # the organ label of its points in PlantTraits.labels (0: not from a segmentation)
+    status: str = "ok"  # or "partial: <why>" (its base hidden: segment.row.hidden_base_leaves)
 
 
 def _graph(points: np.ndarray, k: int, bridge_m: float = 0.0) -> coo_matrix:

@@ -281,7 +281,7 @@ def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str
             lp = replace(leaf_params, bridge_gap_m=JOINED_LEAF_GAP_M) if i in joined else leaf_params
             lt = attempt(f"leaf {i}", lambda i=i, sh=sheath, lp=lp: leaf_traits(pts[labels == leaf_label(i)], centre, lp, _radius_at(seg, i), sh))
             if lt is not None:
-                out.leaves.append(lt)
+                out.leaves.append(replace(lt, segment_label=leaf_label(i)))
         if params.species == "maize":
             # nodes: where each blade leaves the stem zone (the segmentation's insertions): median
             # |error| 1.8 mm on the D435i turntable benchmark's 122 leaves, 1.6 mm on the Kinect's,

@@ -27,7 +27,7 @@ TRAIT_EXTRAS = (
     "n_points",
     "status",
 )
-LEAF_EXTRAS = ("area_lxw_m2", "area_075lxw_m2", "insertion_height_m", "session_id")
+LEAF_EXTRAS = ("area_lxw_m2", "area_075lxw_m2", "insertion_height_m", "session_id", "status")
 
 
 def _cell(v: Any) -> Any:
@@ -57,6 +57,7 @@ def leaf_rows(plants: Iterable[PlantTraits]) -> list[dict[str, Any]]:
                     "area_075lxw_m2": _cell(lt.area_075lxw_m2),
                     "insertion_height_m": _cell(lt.insertion_height_m),
                     "session_id": p.session_id,
+                    "status": lt.status,
                 }
             )
     return rows

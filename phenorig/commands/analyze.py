@@ -31,10 +31,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--species", choices=("maize", "sugar_beet"), help="override the species (default: from the store, else maize)")
     add_crop_radius(parser)
     parser.add_argument("--no-preview", action="store_true", help="skip the PNG previews")
-    parser.add_argument("--stray-leaves", action="store_true",
+    parser.add_argument("--stray-leaves", action=argparse.BooleanOptionalAction, default=True,
                         help="maize rows under a top-down camera: a leaf whose top-view line misses its own stem and points at a "
-                             "neighbour's, or the part of a leaf fused with a neighbour's blade, goes to the neighbour (better plant "
-                             "traits, area per leaf slightly worse; docs/traits.md)")
+                             "neighbour's, or the part of a leaf fused with a neighbour's blade, goes to the neighbour (default on; "
+                             "--no-stray-leaves keeps the split's assignment; docs/traits.md)")
     parser.add_argument("--scheduler", metavar="tcp://HOST:8786", help="use an existing dask scheduler (default: a LocalCluster)")
     parser.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
     parser.add_argument("--memory-limit", help="per worker, e.g. 4GiB (default: 80%% of RAM shared out)")

@@ -112,15 +112,15 @@ def test_measure_row_gives_the_leaf_back_and_says_so() -> None:
     wrong = RowSplit([RowPlant("A", 0, float(foot_a[0]), foot_a, a_mask), RowPlant("B", 1, 0.0, np.zeros(2), ~a_mask)],
                      np.array([1.0, 0.0]), "stem_geodesic", [])
     views = np.array([_looking_down(x) for x in np.linspace(-0.3, 0.5, 17)])
-    _, before = measure_row(pts, wrong, views, AnalyzeParams(leaf_ends=None))
+    _, before = measure_row(pts, wrong, views, AnalyzeParams(leaf_ends=None, stray_leaves=None))
     assert [p.leaf_count for p in before] == [5, 4]  # B's leaf counted as A's: what the test is about
     on = AnalyzeParams(leaf_ends=None, stray_leaves=StrayLeafParams())
-    assert AnalyzeParams().stray_leaves is None  # off by default (docs/traits.md)
+    assert AnalyzeParams().stray_leaves == StrayLeafParams()  # on by default (docs/traits.md)
     fixed, after = measure_row(pts, wrong, views, on)
     assert [p.leaf_count for p in after] == [4, 5]
     assert fixed.plants[1].mask[given].mean() > 0.99
     moved = after[0].provenance["row_split_stray_leaves"]
-    assert moved["method"] == "segment.row.stray_leaves" and moved["moved"][0]["leaf_to"] == "B"
+    assert moved["method"] == "segment.row.stray_leaves" and [m["leaf_to"] for m in moved["moved"]] == ["B"]  # once: the second pass moves nothing back
     assert after[1].provenance["row_split_stray_leaves"]["moved"][0]["leaf_from"] == "A"
     oblique = views.copy()
     oblique[:, :3, 2] = [0.0, np.cos(np.radians(45)), -np.sin(np.radians(45))]
@@ -128,15 +128,15 @@ def test_measure_row_gives_the_leaf_back_and_says_so() -> None:
     assert not any("row_split_stray_leaves" in p.provenance for p in sides)
 
 
-def test_the_analyze_command_turns_it_on() -> None:
+def test_the_analyze_command_has_it_on_unless_told() -> None:
     import argparse
 
     from phenorig.commands import analyze
 
     parser = argparse.ArgumentParser()
     analyze.add_arguments(parser)
-    assert analyze.analyze_params(parser.parse_args(["s.zarr", "--out", "o"])).stray_leaves is None
-    assert analyze.analyze_params(parser.parse_args(["s.zarr", "--out", "o", "--stray-leaves"])).stray_leaves == StrayLeafParams()
+    assert analyze.analyze_params(parser.parse_args(["s.zarr", "--out", "o"])).stray_leaves == StrayLeafParams()
+    assert analyze.analyze_params(parser.parse_args(["s.zarr", "--out", "o", "--no-stray-leaves"])).stray_leaves is None
 
 
 def _seg(labels: np.ndarray, insertions: tuple[float, ...]):
@@ -231,3 +231,57 @@ def test_measure_row_joins_a_leafs_outer_part_back_across_its_hidden_middle() ->
     assert after[1].provenance["joined_leaves"]["leaves"] == [leaf.leaf_index]
     true_len = next(t["length_m"] for t in compute_truth(b)["leaves"] if t["leaf_index"] == leaf.leaf_index)
     assert after[1].leaves[leaf.leaf_index - 1].length_m == pytest.approx(true_len, rel=0.12)
+
+
+def test_hidden_base_leaves_names_the_leaves_that_begin_far_from_the_foot() -> None:
+    from phenorig.analysis.segment.row import ObservabilityParams, hidden_base_leaves
+
+    rng = np.random.default_rng(3)
+    foot = np.array([0.02, -0.01])
+    pts = np.vstack([strap(foot, 30.0, 0.01, 0.15, rng), strap(foot, 210.0, 0.07, 0.20, rng), strap(foot, 100.0, 0.03, 0.12, rng)])
+    labels = np.repeat([2, 3, 4], 400)
+    starts = hidden_base_leaves(pts, labels, foot)
+    assert list(starts) == [3]  # the blade that begins 7 cm out; the ones from 1 and 3 cm are whole
+    assert 0.07 <= starts[3] < 0.08
+    assert hidden_base_leaves(pts, labels, foot, ObservabilityParams(hidden_base_m=0.0)) == {}
+
+
+def test_a_leaf_whose_base_the_top_down_view_hid_is_reported_partial(tmp_path) -> None:
+    """A seedling under a top-down camera, one of its leaves seen only beyond 7 cm from the stem:
+    that leaf's length, width and area are not observable (NaN, the seen part's in its provenance,
+    the reason in leaves.csv's status), it is still counted, and the total leaf area keeps what was
+    seen of it. From the side (where a leaf's base is in view) the same cloud reports it whole."""
+    import csv
+
+    from phenorig.analysis.traits.table import write_tables
+    from phenorig.sim.plants._mesh import triangle_areas
+
+    model = plant("maize", 5, 3)
+    pts, lab = sample(model, 60_000, 0.001, 3)
+    leaf = max(model.leaves, key=lambda lf: np.linalg.norm(lf.midrib[-1, :2]))
+    assert np.linalg.norm(leaf.midrib[-1, :2]) > 0.15
+    hidden = (lab == leaf_label(leaf.leaf_index)) & (np.linalg.norm(pts[:, :2], axis=1) < 0.07)
+    pts = pts[~hidden]
+    split = RowSplit([RowPlant("A", 0, 0.0, np.zeros(2), np.ones(len(pts), dtype=bool))], np.array([1.0, 0.0]), "stem_geodesic", [])
+    views = np.array([_looking_down(x) for x in np.linspace(-0.3, 0.3, 13)])
+    _, (top,) = measure_row(pts, split, views, AnalyzeParams(leaf_ends=None))
+    partial = [lt for lt in top.leaves if lt.status != "ok"]
+    assert len(partial) == 1 and top.leaf_count == len(top.leaves)
+    lt = partial[0]
+    assert np.linalg.norm(np.asarray(lt.tip)[:2] - leaf.midrib[-1, :2]) < 0.03  # the cut leaf
+    assert lt.status.startswith("partial: its base is hidden") and np.isnan([lt.length_m, lt.max_width_m, lt.area_m2]).all()
+    seen = lt.provenance["partial"]["seen"]
+    true_area = float(triangle_areas(model.vertices, model.triangles[model.labels == leaf_label(leaf.leaf_index)]).sum())
+    assert 0 < seen["area_m2"] < 0.9 * true_area and lt.provenance["partial"]["begins_from_foot_m"] >= 0.05
+    assert all(np.isfinite(o.area_m2) for o in top.leaves if o is not lt)
+    assert top.total_leaf_area_m2 == pytest.approx(sum(o.area_m2 for o in top.leaves if o is not lt) + seen["area_m2"])
+    assert top.provenance["partial_leaves"]["leaves"] == [top.leaves.index(lt) + 1]
+    write_tables(tmp_path, [top])
+    with (tmp_path / "leaves.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [r["status"].startswith("partial") for r in rows] == [o is lt for o in top.leaves]
+    assert rows[top.leaves.index(lt)]["area_m2"] == ""
+    oblique = views.copy()
+    oblique[:, :3, 2] = [0.0, np.cos(np.radians(45)), -np.sin(np.radians(45))]
+    _, (side,) = measure_row(pts, split, oblique, AnalyzeParams(leaf_ends=None))
+    assert all(o.status == "ok" for o in side.leaves) and "partial_leaves" not in side.provenance

@@ -103,6 +103,44 @@ def test_row_groups_print_the_occlusion_and_sensor_ceilings(capsys: pytest.Captu
     assert "median 26 frames (of every 3 looked at), 1 leaves in under 3" in out
 
 
+def _row_plant(i: int, leaves: list[dict], vis_leaves: list[dict]) -> dict:
+    vis = {"plant_id": f"R{i}", "total_leaf_area_m2": 0.004, "seen_leaf_area_m2": 0.004, "recorded_leaf_area_m2": 0.003,
+           "leaves": vis_leaves, "frame_step": 3}
+    return {"case": {"rig": "row", "sensor": "d435i", "species": "maize", "seed": 1}, "plant_id": f"R{i}", "status": "ok",
+            "traits": {k: (0.1, 0.1) for k in accuracy.PLANT_TRAITS}, "leaf_count": (2, 2), "leaves": leaves, "visibility": vis}
+
+
+def test_row_groups_count_the_plants_with_a_leaf_under_half_recorded(capsys: pytest.CaptureFixture[str]) -> None:
+    """A plant with a leaf its pass recorded under half of cannot be counted for sure from what was
+    seen: the sensor ceiling says on how many plants that happened."""
+    vl = [{"leaf_index": 1, "area_m2": 0.001, "seen_fraction": 1.0, "recorded_fraction": 0.3, "recorded_frames": 1.0},
+          {"leaf_index": 2, "area_m2": 0.003, "seen_fraction": 1.0, "recorded_fraction": 1.0, "recorded_frames": 30.0}]
+    whole = [{**lf, "recorded_fraction": 1.0} for lf in vl]
+    summary = accuracy.summarise([{"case": {}, "rows": [_row_plant(0, [], vl), _row_plant(1, [], whole)]}])
+    v = summary["row/d435i/maize"]["visibility"]
+    assert v["recorded"]["leaves_under_half"] == 1 and v["recorded"]["plants_with_leaf_under_half"] == 1
+    assert v["seen"]["plants_with_leaf_under_half"] == 0
+    accuracy.print_report(summary, {"mode": "clouds", "plants": 2, "elapsed_s": 1.0})
+    assert "1 of 4 leaves under half (on 1 of 2 plants)" in capsys.readouterr().out
+
+
+def test_leaves_reported_partial_are_counted_apart_from_the_leaf_figures(capsys: pytest.CaptureFixture[str]) -> None:
+    """A matched leaf the analysis reported partial (its base hidden: NaN length, width, area) is out
+    of the leaf rows' n and MAPE; the summary counts it and gives its seen part against the truth."""
+    whole = {"length_m": (0.21, 0.20), "max_width_m": (0.02, 0.02), "area_m2": (0.003, 0.003), "inclination_deg": (40.0, 41.0), "azimuth_deg": (10.0, 12.0)}
+    nan = float("nan")
+    part = {"length_m": (nan, 0.30), "max_width_m": (nan, 0.03), "area_m2": (nan, 0.006), "inclination_deg": (50.0, 52.0), "azimuth_deg": (90.0, 91.0),
+            "partial": {"length_m": (0.24, 0.30), "max_width_m": (0.021, 0.03), "area_m2": (0.003, 0.006)}}
+    vl = [{"leaf_index": 1, "area_m2": 0.001, "seen_fraction": 1.0, "recorded_fraction": 1.0, "recorded_frames": 9.0}]
+    summary = accuracy.summarise([{"case": {}, "rows": [_row_plant(0, [whole, part], vl)]}])
+    s = summary["row/d435i/maize"]
+    assert s["length_m"]["n"] == 1 and s["length_m"]["mape_pct"] == pytest.approx(5.0) and s["inclination_deg"]["n"] == 2
+    assert s["partial_leaves"] == {"n": 1, "seen_length_m_median_ratio": pytest.approx(0.8), "seen_max_width_m_median_ratio": pytest.approx(0.7),
+                                   "seen_area_m2_median_ratio": pytest.approx(0.5)}
+    accuracy.print_report(summary, {"mode": "clouds", "plants": 1, "elapsed_s": 1.0})
+    assert "0.80 / 0.70 / 0.50 of the true length / width / area" in capsys.readouterr().out
+
+
 def test_a_seed_offset_moves_every_case_onto_other_plants(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """--seed-offset K keeps the plan (growth stages, rigs, the two-sided row on the nadir row's
     plants) and moves every simulator seed by K, so no two cases share a store."""
