@@ -416,6 +416,12 @@ def _visibility_stats(vis: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _leaf_recorded_under_half(row: dict[str, Any]) -> bool:
+    """The plant has a leaf its pass recorded under half of (``sim/visibility.py``; rows only)."""
+    leaves = (row.get("visibility") or {}).get("leaves", [])
+    return any(lf.get("recorded_fraction") is not None and lf["recorded_fraction"] < 0.5 for lf in leaves)
+
+
 def _angle_stats(pairs: list[tuple[float, float]]) -> dict[str, float]:
     arr = np.array([(a, b) for a, b in pairs if np.isfinite(a)], float)
     if len(arr) == 0:
@@ -443,6 +449,11 @@ def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
         lc = [r["leaf_count"] for r in rs]
         s["leaf_count"] = {"n": len(lc), "exact_pct": float(100 * np.mean([a == b for a, b in lc])) if lc else float("nan"),
                            "found": int(sum(a for a, _ in lc)), "true": int(sum(b for _, b in lc))}
+        short = [_leaf_recorded_under_half(r) for r in rs]
+        if any(short):  # a count from what was seen cannot be sure of a leaf it saw under half of
+            rest = [r["leaf_count"] for r, u in zip(rs, short, strict=True) if not u]
+            s["leaf_count"]["recorded_under_half"] = {"plants": int(sum(short)), "exact_of_the_others": int(sum(a == b for a, b in rest)),
+                                                      "others": len(rest)}
         leaves = [lf for r in rs for lf in r["leaves"]]
         s["leaves_matched"] = len(leaves)
         for k in ("length_m", "max_width_m", "area_m2"):
@@ -591,6 +602,10 @@ def print_report(summary: dict[str, Any], meta: dict[str, Any]) -> None:
         lc = s["leaf_count"]
         print(f"  {'leaf_count exact %':<28}{lc['n']:>4}{'':>8}{'':>11} {_fmt(lc['exact_pct'], True):>7}{'':>8}  >= 95 %{' PASS' if lc['exact_pct'] >= 95 else ' MISS':<7}"
               f"{'':>20}  found {lc['found']} / true {lc['true']}; seed: {GOALS['leaf_count'][2]}")
+        if "recorded_under_half" in lc:
+            u = lc["recorded_under_half"]
+            print(f"  {'':<28}{'':>4}  {u['plants']} plants have a leaf their pass recorded under half of (sim/visibility.py); exact on"
+                  f" {u['exact_of_the_others']} of the other {u['others']} ({_fmt(100 * u['exact_of_the_others'] / u['others'] if u['others'] else None, True)} %)")
         if "partial_leaves" in s:
             pl = s["partial_leaves"]
             print(f"  {'partial leaves':<28}{pl['n']:>4}  matched leaves reported with their base hidden (segment.row.hidden_base_leaves), not in the"

@@ -121,7 +121,10 @@ def test_row_groups_count_the_plants_with_a_leaf_under_half_recorded(capsys: pyt
     assert v["recorded"]["leaves_under_half"] == 1 and v["recorded"]["plants_with_leaf_under_half"] == 1
     assert v["seen"]["plants_with_leaf_under_half"] == 0
     accuracy.print_report(summary, {"mode": "clouds", "plants": 2, "elapsed_s": 1.0})
-    assert "1 of 4 leaves under half (on 1 of 2 plants)" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "1 of 4 leaves under half (on 1 of 2 plants)" in out
+    assert summary["all"]["leaf_count"]["recorded_under_half"] == {"plants": 1, "exact_of_the_others": 1, "others": 1}
+    assert "1 plants have a leaf their pass recorded under half of (sim/visibility.py); exact on 1 of the other 1 (100.00 %)" in out
 
 
 def test_leaves_reported_partial_are_counted_apart_from_the_leaf_figures(capsys: pytest.CaptureFixture[str]) -> None:
