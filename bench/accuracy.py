@@ -407,8 +407,7 @@ def _visibility_stats(vis: list[dict[str, Any]]) -> dict[str, Any]:
         out[what] = {"leaf_area_pct": float(100 * np.median(share)), "leaf_area_min_pct": float(100 * share.min()),
                      "tla_mape_pct": float(100 * np.mean(1 - share)), "area_mape_pct": float(100 * np.mean(1 - frac)),
                      "leaves": int(len(frac)), "leaves_under_half": int(np.sum(frac < 0.5)),
-                     # a count from what was seen cannot be sure of a leaf it saw under half of
-                     "plants_with_leaf_under_half": int(sum(any(lf[f"{what}_fraction"] < 0.5 for lf in v["leaves"]) for v in vis))}
+                     "plants_with_leaf_under_half": int(sum(_leaf_under_half(v, what) for v in vis))}
     if "recorded" in out:  # how often: a blade recorded in one or two frames fuses into a sparse, noisy sheet
         frames = np.array([lf["recorded_frames"] for v in vis for lf in v["leaves"]])
         out["recorded"] |= {"frames_median": float(np.median(frames)), "leaves_under_3_frames": int(np.sum(frames < 3)),
@@ -416,10 +415,10 @@ def _visibility_stats(vis: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def _leaf_recorded_under_half(row: dict[str, Any]) -> bool:
-    """The plant has a leaf its pass recorded under half of (``sim/visibility.py``; rows only)."""
-    leaves = (row.get("visibility") or {}).get("leaves", [])
-    return any(lf.get("recorded_fraction") is not None and lf["recorded_fraction"] < 0.5 for lf in leaves)
+def _leaf_under_half(vis: dict[str, Any] | None, what: str = "recorded") -> bool:
+    """The plant (its ``sim/visibility.py`` figures; rows only) has a leaf its pass saw / recorded
+    (``what``) under half of: a count from what was seen cannot be sure of such a leaf."""
+    return any(lf.get(f"{what}_fraction") is not None and lf[f"{what}_fraction"] < 0.5 for lf in (vis or {}).get("leaves", []))
 
 
 def _angle_stats(pairs: list[tuple[float, float]]) -> dict[str, float]:
@@ -449,8 +448,8 @@ def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
         lc = [r["leaf_count"] for r in rs]
         s["leaf_count"] = {"n": len(lc), "exact_pct": float(100 * np.mean([a == b for a, b in lc])) if lc else float("nan"),
                            "found": int(sum(a for a, _ in lc)), "true": int(sum(b for _, b in lc))}
-        short = [_leaf_recorded_under_half(r) for r in rs]
-        if any(short):  # a count from what was seen cannot be sure of a leaf it saw under half of
+        short = [_leaf_under_half(r.get("visibility")) for r in rs]
+        if any(short):
             rest = [r["leaf_count"] for r, u in zip(rs, short, strict=True) if not u]
             s["leaf_count"]["recorded_under_half"] = {"plants": int(sum(short)), "exact_of_the_others": int(sum(a == b for a, b in rest)),
                                                       "others": len(rest)}

@@ -572,12 +572,12 @@ def hidden_base_leaves(points: np.ndarray, labels: np.ndarray, foot_xy: np.ndarr
     the upper leaves hide the lower ones' inner parts (and the split's moved pieces are often the
     outer parts of leaves, ``stray_leaves``): what the segmentation finds then is the leaf's outer
     part, whose length, width and area are a fraction of the leaf's. On the benchmark's six top-down
-    rows (seed offsets 0, 20, 40; clouds mode, ``--stray-leaves``) 37 of 243 found leaves began 5 cm
-    or more from their foot; their areas read a median 0.61 of their true leaves' (0.09-1.58, one
-    within 10 %), lengths 0.86 and widths 0.73, and the seed 004 eq. 1 model of the hidden part
+    rows (seed offsets 0, 20, 40; clouds mode, stray-leaf moves on) 37 of 243 found leaves began
+    5 cm or more from their foot; their areas read a median 0.61 of their true leaves' (0.09-1.58,
+    one within 10 %), lengths 0.86 and widths 0.73, and the seed 004 eq. 1 model of the hidden part
     (0.75 L W of the seen length and width) a median 0.59: the widest part is the hidden middle.
-    The 206 that began nearer read a median 1.01. Those 37 are reported with their length, width and area not observable
-    (:func:`apply_partial_leaves`), and still counted."""
+    The 206 that began nearer read a median 1.01. Such leaves are reported with their length, width
+    and area not observable (:func:`apply_partial_leaves`), and still counted."""
     if params.hidden_base_m <= 0:
         return {}
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
