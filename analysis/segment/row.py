@@ -35,8 +35,9 @@ joins a foot to its own canopy when the stem's next centimetres are hidden.
 :func:`nadir_unobservable` names the traits a top-down view cannot measure for one plant (the stem
 under a closed canopy), so the caller reports them as not observable instead of as a failed
 segmentation. After the plants are segmented, :func:`neighbour_leaf_ends` gives leaf ends that the
-shortest paths cut off back to their plant, and (opt-in, under top-down cameras) :func:`stray_leaves`
-gives a whole maize leaf whose top-view line points at another plant's stem to that plant.
+shortest paths cut off back to their plant, and (under top-down cameras) :func:`stray_leaves`
+gives a whole maize leaf whose top-view line points at another plant's stem to that plant;
+:func:`hidden_base_leaves` names the maize leaves whose base such a view hid, reported partial.
 
 
 The row frame is the reconstruction's: metres, z up, ground at z = 0, the row roughly along +x.
