@@ -563,6 +563,12 @@ def apply_unobservable(traits: Any, reasons: dict[str, str]) -> None:
         traits.status = "partial: " + "; ".join(traits.problems)
 
 
+def _reach(points: np.ndarray, foot_xy: np.ndarray, quantile: float) -> float:
+    """The ``quantile`` of ``points``' top-view distances from ``foot_xy``: at 0.05 where a leaf (a
+    piece of one) begins, at 0.95 where it ends."""
+    return float(np.quantile(np.linalg.norm(np.asarray(points, dtype=np.float64)[:, :2] - np.asarray(foot_xy, dtype=np.float64)[:2], axis=1), quantile))
+
+
 def hidden_base_leaves(points: np.ndarray, labels: np.ndarray, foot_xy: np.ndarray,
                        params: ObservabilityParams = ObservabilityParams()) -> dict[int, float]:
     """The leaves of one maize plant of a row seen from above whose base the view did not show:
@@ -583,11 +589,9 @@ def hidden_base_leaves(points: np.ndarray, labels: np.ndarray, foot_xy: np.ndarr
         return {}
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     lab = np.asarray(labels)
-    foot = np.asarray(foot_xy, dtype=np.float64)[:2]
     out: dict[int, float] = {}
     for label in np.unique(lab[lab >= 2]):
-        r = np.linalg.norm(pts[lab == label, :2] - foot, axis=1)
-        start = float(np.quantile(r, params.hidden_base_quantile))
+        start = _reach(pts[lab == label], foot_xy, params.hidden_base_quantile)
         if start >= params.hidden_base_m:
             out[int(label)] = start
     return out
@@ -940,7 +944,7 @@ def continuation_join(pieces: list[np.ndarray], foot_xy: np.ndarray, params: Str
             p = pts[lab == p_lab]
             if np.sum(own == p_lab) < 0.5 * len(p):
                 continue  # the label is more than the piece: a leaf of the plant's own that the piece touched
-            start = float(np.quantile(np.linalg.norm(p[:, :2] - foot, axis=1), 0.05))
+            start = _reach(p, foot, 0.05)
             if start < params.join_min_start_m:
                 continue  # it starts at the stem: a whole leaf, not the outer part of one
             u = _ray_direction(p[:, :2], foot, params.ray_width_m)
@@ -952,7 +956,7 @@ def continuation_join(pieces: list[np.ndarray], foot_xy: np.ndarray, params: Str
                 q = pts[lab == q_lab]
                 if _in_band(q[:, :2], foot, u, params.ray_width_m).mean() < params.join_band_share:
                     continue
-                if float(np.quantile(np.linalg.norm(q[:, :2] - foot, axis=1), 0.95)) > start + 0.02:
+                if _reach(q, foot, 0.95) > start + 0.02:
                     continue
                 gap = float(ptree.query(q, distance_upper_bound=JOINED_LEAF_GAP_M)[0].min())
                 if np.isfinite(gap) and (best is None or gap < best[0]):
