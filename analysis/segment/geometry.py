@@ -275,3 +275,33 @@ def noisy_circle(xy: np.ndarray, centre: np.ndarray, radius: float, sigma0: floa
             best = res
     cx, cy, lr, ls, le = best.x
     return np.array([cx, cy]), float(np.exp(lr)), float(np.exp(ls)), float(1.0 / (1.0 + np.exp(-le)))
+
+
+def min_cut_side(graph: "coo_matrix", sources: np.ndarray, sinks: np.ndarray) -> np.ndarray:
+    """(N,) bool: the ``sources`` side of the minimum cut between the vertex sets ``sources`` and
+    ``sinks`` of ``graph``, every edge of capacity 1 (so the cut is the narrowest band of surface
+    that parts them). Max flow by Dinic's algorithm; the side is what the residual graph still
+    reaches from the sources."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import breadth_first_order, maximum_flow
+
+    n = graph.shape[0]
+    g = graph.tocoo()
+    keep = g.row != g.col
+    r, c = g.row[keep], g.col[keep]
+    big = len(r) + 1
+    s, t = n, n + 1
+    src, snk = np.asarray(sources, dtype=np.int64), np.asarray(sinks, dtype=np.int64)
+    rows = np.concatenate([r, np.full(len(src), s), snk])
+    cols = np.concatenate([c, src, np.full(len(snk), t)])
+    cap = np.concatenate([np.ones(len(r), dtype=np.int32), np.full(len(src) + len(snk), big, dtype=np.int32)])
+    m = csr_matrix((cap, (rows, cols)), shape=(n + 2, n + 2), dtype=np.int32)
+    m.sum_duplicates()
+    flow = maximum_flow(m, s, t, method="dinic").flow
+    residual = (m - flow).tocsr()
+    residual.data = np.where(residual.data > 0, 1, 0).astype(np.int32)
+    residual.eliminate_zeros()
+    reached = breadth_first_order(residual, s, directed=True, return_predecessors=False)
+    side = np.zeros(n + 2, dtype=bool)
+    side[reached] = True
+    return side[:n]

@@ -31,7 +31,10 @@ always) separate Euclidean clusters. So the default ``method="stem_cylinder"``:
    by at least ``tip_persistence_m`` and starts within ``base_reach_m`` of the stem (or, a leaf lying
    along a longer one from the stem out, within ``base_fraction`` of its tip's distance); its basin is
    the leaf. This splits leaves merged in the noisy shell of a fused stem (a leaf and the one two
-   nodes up on the same side), which have one attachment only. ``split="geodesic"`` (separate
+   nodes up on the same side), which have one attachment only. A maize cluster with a single tip
+   that leaves the stem at two heights is two leaves the other way round (the upper one's tip
+   resting on the lower one's blade) and is parted at the narrowest band between the two
+   attachments (:func:`_two_bases`, a minimum cut). ``split="geodesic"`` (separate
    attachments near the stem, geodesic assignment) and ``split="region_growing"`` (seeds 001/002's
    region growing on normals and curvature with Euclidean recovery) are kept for comparison; the
    margin's points go back to the leaves they touch;
@@ -71,6 +74,7 @@ from phenorig.analysis.segment.geometry import (
     azimuth_sectors,
     geodesic_assign,
     geodesic_distance,
+    min_cut_side,
     noisy_circle,
     normals_and_curvature,
     persistent_maxima,
@@ -145,6 +149,10 @@ class OrganParams:
     base_fraction: float = 0.6  # ... or within this share of its own tip's distance (a leaf lying along another)
     attach_reach_m: float = 0.006  # a cluster's points this far beyond the stem shell are its attachments
     min_attachment_points: int = 5
+    # maize, split="persistence": a cluster with one tip but two attachments at least this far apart
+    # in height holds two leaves, the upper one's tip resting on the lower one's blade, and is parted
+    # by the minimum cut between them (_two_bases); 0: off
+    attachment_split_dz_m: float = 0.02
     split_min_fraction: float = 0.2  # a region-growing split keeps regions at least this share of the cluster
     neck_ratio: float = 0.4  # sugar beet: a leaf whose width profile narrows to this share of both sides holds a second leaf (_split_neck); 0: off
     neck_min_m: float = 0.015  # ... over at least this geodesic length (a petiole seen alone) ...
@@ -717,27 +725,11 @@ def _split_cluster(v: np.ndarray, idx: np.ndarray, stem: Stem, params: OrganPara
         return [idx]
     if params.split == "persistence":
         return _split_persistence(v, idx, stem, params)
-    dist, r = _stem_frame(v[idx], stem)
-    if params.species == "sugar_beet":
-        near_stem = dist < params.crown_clear_m + 0.02
-    else:
-        reach = stem.zone_shell_m + params.stem_margin_m + params.attach_reach_m
-        near_stem = (dist < r + reach) & (v[idx, 2] <= stem.top_z + reach)
-    att = radius_components(v[idx], params.cluster_radius_m, near_stem)
-    groups = [np.flatnonzero(att == c) for c in np.unique(att[att >= 0])]
-    groups = [g for g in groups if len(g) >= params.min_attachment_points]
+    near_stem, groups = _attachments(v, idx, stem, params)
     if len(groups) < 2:
         return [idx]
     if params.split == "geodesic":
-        owner = geodesic_assign(v[idx], groups, 1.5 * params.cluster_radius_m)
-        parts = [idx[owner == k] for k in range(len(groups))]
-        parts = [p for p in parts if len(p) >= params.min_leaf_points]
-        rest = idx[~np.isin(idx, np.concatenate(parts))] if parts else idx
-        if len(parts) < 2:
-            return [idx]
-        if len(rest):
-            parts[0] = np.concatenate([parts[0], rest])
-        return parts
+        return _split_attachments(v, idx, groups, params)
     reg = region_growing(v[idx], params.region_growing)
     if reg.max() < 1:
         return [idx]
@@ -749,6 +741,34 @@ def _split_cluster(v: np.ndarray, idx: np.ndarray, stem: Stem, params: OrganPara
     keep = recover(v[idx], keep, params.cluster_radius_m * 2, max_rounds=200)
     parts = [idx[keep == k] for k in big]
     rest = idx[keep < 0]
+    if len(rest):
+        parts[0] = np.concatenate([parts[0], rest])
+    return parts
+
+
+def _attachments(v: np.ndarray, idx: np.ndarray, stem: Stem, params: OrganParams) -> tuple[np.ndarray, list[np.ndarray]]:
+    """(which of the cluster ``idx``'s points are near the stem, the connected groups of them with at
+    least ``min_attachment_points``, as indices into ``idx``): where the cluster's leaves start."""
+    dist, r = _stem_frame(v[idx], stem)
+    if params.species == "sugar_beet":
+        near_stem = dist < params.crown_clear_m + 0.02
+    else:
+        reach = stem.zone_shell_m + params.stem_margin_m + params.attach_reach_m
+        near_stem = (dist < r + reach) & (v[idx, 2] <= stem.top_z + reach)
+    att = radius_components(v[idx], params.cluster_radius_m, near_stem)
+    groups = [np.flatnonzero(att == c) for c in np.unique(att[att >= 0])]
+    return near_stem, [g for g in groups if len(g) >= params.min_attachment_points]
+
+
+def _split_attachments(v: np.ndarray, idx: np.ndarray, groups: list[np.ndarray], params: OrganParams) -> list[np.ndarray]:
+    """The cluster ``idx`` parted by the attachment ``groups`` (indices into ``idx``) each point is
+    geodesically nearest to over the surface; parts under ``min_leaf_points`` go to the first."""
+    owner = geodesic_assign(v[idx], groups, 1.5 * params.cluster_radius_m)
+    parts = [idx[owner == k] for k in range(len(groups))]
+    parts = [p for p in parts if len(p) >= params.min_leaf_points]
+    if len(parts) < 2:
+        return [idx]
+    rest = idx[~np.isin(idx, np.concatenate(parts))]
     if len(rest):
         parts[0] = np.concatenate([parts[0], rest])
     return parts
@@ -801,7 +821,7 @@ def _split_persistence(v: np.ndarray, idx: np.ndarray, stem: Stem, params: Organ
     lab = lab_q[coarse.inverse]
     ids = [k for k in np.unique(lab) if k >= 0]
     if len(ids) < 2:
-        return [idx]
+        return _two_bases(v, idx, stem, params)
     keep = lab.copy()
     for k in ids:
         m = lab == k
@@ -809,12 +829,46 @@ def _split_persistence(v: np.ndarray, idx: np.ndarray, stem: Stem, params: Organ
             keep[m] = -1
     big = [k for k in ids if (keep == k).any()]
     if len(big) < 2:
-        return [idx]
+        return _two_bases(v, idx, stem, params)
     keep = recover(p, keep, 1.5 * params.cluster_radius_m, max_rounds=500)
     parts = [idx[keep == k] for k in big]
     rest = idx[keep < 0]
     if len(rest):
         parts[int(np.argmax([len(q) for q in parts]))] = np.concatenate([parts[int(np.argmax([len(q) for q in parts]))], rest])
+    return parts
+
+
+def _two_bases(v: np.ndarray, idx: np.ndarray, stem: Stem, params: OrganParams) -> list[np.ndarray]:
+    """A maize cluster with a single tip that still leaves the stem at two heights
+    ``attachment_split_dz_m`` or more apart: two leaves on the same side, the upper one's tip
+    resting on the lower one's blade, so that the geodesic distance from the stem runs up one and
+    on over the other and the upper tip is no maximum (Kinect v2 turntable M113: leaves 6 and 8,
+    based 7 cm apart, came out as one leaf 0.69 m long). The cluster is parted between its lowest
+    and its highest attachment by the minimum cut of its surface graph (:func:`min_cut_side`,
+    each side seeded with what lies within ``base_reach_m`` of its attachment): the narrowest band
+    between them is where the tip touches down. Each point going to its geodesically nearest
+    attachment instead gave the upper leaf the lower one's whole outer part (M113: lengths 0.35 and
+    0.46 m for 0.49 and 0.32; the cut: 0.49 and 0.32). Otherwise the cluster stays whole."""
+    if params.species != "maize" or params.attachment_split_dz_m <= 0:
+        return [idx]
+    _, groups = _attachments(v, idx, stem, params)
+    if len(groups) < 2:
+        return [idx]
+    z = [float(np.median(v[idx[g], 2])) for g in groups]
+    lo, hi = int(np.argmin(z)), int(np.argmax(z))
+    if z[hi] - z[lo] < params.attachment_split_dz_m:
+        return [idx]
+    coarse = voxel_down(v[idx], params.persistence_voxel_m)
+    g = radius_graph(coarse.points, max(params.cluster_radius_m, 1.8 * params.persistence_voxel_m))
+    da = geodesic_distance(g, np.unique(coarse.inverse[groups[lo]]))
+    db = geodesic_distance(g, np.unique(coarse.inverse[groups[hi]]))
+    near_a, near_b = (da <= params.base_reach_m) & (da < db), (db <= params.base_reach_m) & (db < da)
+    if not (near_a.any() and near_b.any()):
+        return [idx]
+    side = min_cut_side(g, np.flatnonzero(near_a), np.flatnonzero(near_b))[coarse.inverse]
+    parts = [idx[side], idx[~side]]
+    if not all(_leaf_sized(v[q], params) for q in parts):
+        return [idx]
     return parts
 
 

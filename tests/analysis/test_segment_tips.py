@@ -106,3 +106,52 @@ def test_short_leaf_lying_along_a_longer_one_from_the_stem_is_its_own_leaf() -> 
     leaf1_found = found[own.index(9)]
     # the part beyond the contact (its far half) is found; the contact strip stays with leaf 3
     assert leaf1_found[9] >= 0.4 * len(leaf1) and leaf1_found[9] >= 0.85 * leaf1_found.sum()
+
+
+def tapered(p0: np.ndarray, p1: np.ndarray, width: float, n: int, side: np.ndarray) -> np.ndarray:
+    """A ribbon from p0 to p1 narrowing from ``width`` to a point (a maize blade's tip half)."""
+    side = side / np.linalg.norm(side)
+    t = np.sqrt(RNG.uniform(0, 1, n))[:, None]  # uniform over the triangle: denser where it is wide
+    t = 1.0 - t
+    s = RNG.uniform(-0.5, 0.5, n)[:, None] * width * (1.0 - t)
+    return p0 + t * (p1 - p0) + s * side
+
+
+def test_min_cut_parts_two_blobs_at_their_bridge() -> None:
+    from phenorig.analysis.segment.geometry import min_cut_side
+
+    a = RNG.uniform(0, 0.02, (1500, 3)) * [1, 1, 0.1]
+    b = a + [0.05, 0, 0]
+    bridge = np.c_[np.linspace(0.02, 0.05, 40), np.full(40, 0.01), np.full(40, 0.001)]
+    pts = np.vstack([a, b, bridge])
+    side = min_cut_side(radius_graph(pts, 0.0025), np.flatnonzero(pts[:, 0] < 0.002), np.flatnonzero(pts[:, 0] > 0.068))
+    assert side[: len(a)].all() and not side[len(a) : 2 * len(a)].any()
+
+
+def test_upper_leaf_whose_tip_rests_on_the_lower_one_is_its_own_leaf() -> None:
+    # Kinect v2 M113: leaves 6 and 8 (same side, based 7 cm apart) came out as one 0.69 m leaf: the
+    # upper one's tip lies on the lower one's blade, so the geodesic distance from the stem runs on
+    # over it and it has no tip of its own. Two attachments 3.5 cm apart: the minimum cut parts
+    # them at the narrow tip, where a nearest-base split gave the upper leaf 29 % of the lower one
+    out, up, side = np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), np.array([0, 1.0, 0])
+    d1 = np.sin(np.radians(55)) * out + np.cos(np.radians(55)) * up
+    p0 = 0.005 * out + [0, 0, 0.01]
+    lower = strip(p0, p0 + 0.17 * d1, 0.014, 7000, side)
+    q0 = 0.005 * out + [0, 0, 0.045]
+    bend = q0 + 0.06 * (np.sin(np.radians(20)) * out + np.cos(np.radians(20)) * up)
+    rest = p0 + 0.12 * d1 + 0.002 * np.cross(side, d1)  # 2 mm above the lower blade: on it in the cloud
+    upper = np.vstack([strip(q0, bend, 0.012, 1800, side), tapered(bend, rest, 0.012, 1200, side)])
+    n_stem = 6000
+    a, z = RNG.uniform(0, 2 * np.pi, n_stem), RNG.uniform(0.0, 0.1, n_stem)
+    stem = np.c_[0.005 * np.cos(a), 0.005 * np.sin(a), z]
+    pts = np.vstack([stem, lower, upper])
+    pts = pts + RNG.normal(0, 0.0006, pts.shape)
+    truth = np.concatenate([np.ones(n_stem, int), np.full(len(lower), 2), np.full(len(upper), 3)])
+    off = segment_organs(pts, OrganParams(attachment_split_dz_m=0.0))
+    seg = segment_organs(pts, OrganParams())
+    assert off.leaf_count == 1
+    assert seg.leaf_count == 2
+    for i, own in ((1, 2), (2, 3)):
+        lab = truth[seg.leaf_mask(i)]
+        assert np.bincount(lab).argmax() == own and np.mean(lab == own) > 0.9
+        assert np.mean(seg.leaf_mask(i)[truth == own]) > 0.85
