@@ -499,7 +499,8 @@ def row_plant_params(params: Any, view_poses: list[np.ndarray] | np.ndarray | No
     - Under top-down cameras the projected area is seed 003's grid occupancy of the points
       (``CanopyParams.projected``: the vertical depth noise leaves the silhouette alone; on the
       seedling row the leaf outlines read 20.1 % MAPE, bias -12.5 %, the grid 12.8 %; oblique rays
-      widen the silhouette: 26 % on the two-sided row, 5.3 % from the outlines), and ``foot_xy``,
+      widen the silhouette: 26 % on the two-sided row, 5.3 % from the outlines), its sparse blades
+      filled by the middle of their outlines (``CanopyParams.outline_fill``), and ``foot_xy``,
       the stem foot the split found (``RowPlant.stem_foot_xy``), becomes the canopy model's point on
       the ground (``PlantParams.foot_xy``: the lowest stem is hidden under the leaves).
     - Under top-down cameras the depth noise is vertical, so the highest point of a plant reads

@@ -35,6 +35,10 @@ class CanopyParams:
     # the points, as seed 003 measured its top-down clouds: a top-down camera's depth noise runs
     # along the vertical and leaves the silhouette alone; segment.row.row_plant_params sets it there)
     projected: str = "outlines"
+    # projected="grid" with measured leaves: the grid's cells inside the middle this share of each
+    # leaf's outline (its chords narrowed about their centres) count too, where a sparse blade left
+    # them empty (projected_area); 0: the points alone
+    outline_fill: float = 0.7
     # canopy breadth with measured leaves: "points" (the plant points' largest horizontal distance,
     # seed 000) or "outlines" (the leaf outlines + stem, as the hull). The breadth is a maximum over
     # the leaf tips, which the outlines end short of (the last cross-section's chord), while a few mm
@@ -47,6 +51,9 @@ class CanopyParams:
             raise ValueError(msg)
         if self.breadth not in ("points", "outlines"):
             msg = f"CanopyParams.breadth {self.breadth!r} is not one of points, outlines"
+            raise ValueError(msg)
+        if not 0.0 <= self.outline_fill <= 1.0:
+            msg = f"CanopyParams.outline_fill must be a share of the outline's width in [0, 1] (0: off), got {self.outline_fill}"
             raise ValueError(msg)
 
 
@@ -109,7 +116,8 @@ def median_spacing(points: np.ndarray, sample: int = 5000) -> float:
     return float(np.median(d[:, 1]))
 
 
-def projected_area(points: np.ndarray, params: CanopyParams = CanopyParams()) -> tuple[float, dict]:
+def projected_area(points: np.ndarray, params: CanopyParams = CanopyParams(),
+                   outlines: list[np.ndarray] | None = None) -> tuple[float, dict]:
     """seed 003 §3.4.3: drop z, count occupied ``grid_m`` cells.
 
     A sparse cloud leaves empty cells inside the leaf; seed 003's 1 mm grid assumes at least one point
@@ -125,6 +133,18 @@ def projected_area(points: np.ndarray, params: CanopyParams = CanopyParams()) ->
     the benchmark's top-down rows (``bench/accuracy.py --mode clouds``, the same stores), seedling /
     overlapping: seed offset 0 15.3 -> 9.4 / 15.3 -> 8.9 %, 20 17.7 -> 11.6 / 25.5 -> 23.1 %,
     40 13.2 -> 3.7 / 38.2 -> 32.9 %.
+
+    ``outlines`` (the plant's measured leaf outlines, closed to their ends): the cells inside the
+    middle ``params.outline_fill`` of each outline's width count as well. A blade the top-down pass
+    saw in a few frames only is a sparse sheet whose cells the closing does not join, while its
+    outline, from the spread of the same points, spans it; its margins are the least certain part
+    of it (a chord's width is a noisy estimate and the outline's quads bridge a bent blade), so only
+    its middle fills, and the silhouette's edges stay the points'. On the benchmark's top-down rows
+    (clouds mode, seedling + overlapping row, projected area summed APE) the fill of 0.5 / 0.7 /
+    0.8 / 1 read 154.9 -> 122.3 / 114.8 / 110.6 / 129.2 points at seed offset 0, 0.7 read
+    286.7 -> 262.4 at offset 20 and 359.9 -> 369.3 at offset 40 (the grid there already reads
+    within 1.1 % in the mean, and the fill adds 2-3 % to well-seen plants); over the 60 plants of
+    the three offsets MAPE 13.4 -> 12.4 %, mean bias -4.3 -> -0.8 %.
     """
     _need(points, 3, "projected area")
     xy = points[:, :2]
@@ -153,8 +173,16 @@ def projected_area(points: np.ndarray, params: CanopyParams = CanopyParams()) ->
     re = int(round(params.edge_spacings * spacing / g))
     if re >= 1:
         mask = ndimage.binary_dilation(mask, structure=disk(re))
+    filled = 0.0
+    if outlines and params.outline_fill > 0:
+        before = int(mask.sum())
+        rows_y = mask.T  # _fill's layout (rows y, columns x), a view: filling it fills the mask
+        for o in outlines:
+            _fill_outline(rows_y, narrowed(o, params.outline_fill), lo - pad * g, g)
+        filled = float(int(mask.sum()) - before) * g * g
     area = float(mask.sum()) * g * g
     return area, {
+        **({"outline_fill": params.outline_fill, "outline_fill_m2": filled} if outlines and params.outline_fill > 0 else {}),
         "method": "grid_occupancy_closed",
         "source": "seed 003 §3.4.3",
         "grid_m": g,
@@ -204,7 +232,7 @@ def projected_area_outlines(
     blade is round and its midrib base is the crown, and closed it read 1.69 -> 2.13 % (Kinect v2)."""
 
     if ends is not None:
-        outlines = [_close_ends(o, base, tip) for o, (base, tip) in zip(outlines, ends, strict=True)]
+        outlines = closed_outlines(outlines, ends)
     pts = outline_points(outlines)
     allxy = np.vstack([pts[:, :2], other_points[:, :2]]) if len(other_points) else pts[:, :2]
     if len(allxy) < 3:
@@ -214,11 +242,7 @@ def projected_area_outlines(
     shape = tuple((np.ceil((allxy.max(axis=0) + 0.01 - lo) / grid_m)).astype(int) + 1)
     mask = np.zeros((shape[1], shape[0]), dtype=np.uint8)
     for o in outlines:
-        ok = np.isfinite(o).all(axis=(1, 2))
-        e = o[ok]
-        for a, b in zip(e[:-1], e[1:], strict=True):
-            quad = np.array([a[0, :2], a[1, :2], b[1, :2], b[0, :2]])
-            _fill(mask, quad, lo, grid_m)
+        _fill_outline(mask, o, lo, grid_m)
     if len(other_points):
         for cx, cy, r in slab_discs(other_points, params.slab_m, params.slab_min_points):
             _fill(mask, np.array([cx, cy]), lo, grid_m, radius=r)
@@ -229,6 +253,26 @@ def projected_area_outlines(
         "source": "seed 003 §3.4.3 (projection), outlines from the leaf cross-sections",
         "other_organs": {"method": "slab_discs_median_radius", "slab_m": params.slab_m, "min_points": params.slab_min_points},
     }
+
+
+def closed_outlines(outlines: list[np.ndarray], ends: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+    """Each outline closed to its midrib's base and tip (``ends``, one pair per outline; :func:`_close_ends`)."""
+    return [_close_ends(o, base, tip) for o, (base, tip) in zip(outlines, ends, strict=True)]
+
+
+def narrowed(outline: np.ndarray, share: float) -> np.ndarray:
+    """``outline`` (S, 2, 3) with every chord narrowed about its centre to ``share`` of its width."""
+    mid = 0.5 * (outline[:, 0] + outline[:, 1])
+    half = 0.5 * share * (outline[:, 1] - outline[:, 0])
+    return np.stack([mid - half, mid + half], axis=1)
+
+
+def _fill_outline(mask: np.ndarray, outline: np.ndarray, lo: np.ndarray, g: float) -> None:
+    """Set the cells of ``mask`` (:func:`_fill`'s layout) inside the quads between an outline's
+    successive finite chords."""
+    e = outline[np.isfinite(outline).all(axis=(1, 2))]
+    for a, b in zip(e[:-1], e[1:], strict=True):
+        _fill(mask, np.array([a[0, :2], a[1, :2], b[1, :2], b[0, :2]]), lo, g)
 
 
 def _close_ends(outline: np.ndarray, base: np.ndarray, tip: np.ndarray) -> np.ndarray:

@@ -29,6 +29,7 @@ from phenorig.analysis.traits.canopy import (
     CanopyParams,
     canopy_breadth,
     canopy_from_outlines,
+    closed_outlines,
     convex_hull_volume,
     max_canopy_area,
     projected_area,
@@ -96,7 +97,8 @@ def _canopy(out: PlantTraits, plant_pts: np.ndarray, stem_pts: np.ndarray, param
     the stem points — the primary values; the point-cloud variants of the seeds are kept in the
     provenance as ``alternatives``. Without leaves the point-cloud variants are the values. Two
     exceptions: the canopy breadth is the points' (``CanopyParams.breadth``, the outlines' value its
-    alternative) and, with ``CanopyParams.projected="grid"``, so is the projected area.
+    alternative) and, with ``CanopyParams.projected="grid"``, so is the projected area, its sparse
+    blades filled by the middle of their outlines (``CanopyParams.outline_fill``).
     ``ring``: (diameter, its source) the maize stem's rings are scaled to (:func:`stem_rings`)."""
     point_based = {
         "canopy_breadth_m": lambda p: canopy_breadth(p),
@@ -142,10 +144,16 @@ def _canopy(out: PlantTraits, plant_pts: np.ndarray, stem_pts: np.ndarray, param
             continue
         setattr(out, name, r[0])
         prov[name] = {**model, "alternatives": {"point_cloud": alt.get(name)}}
-    if params.canopy.projected == "grid":  # the point-based value above stands (CanopyParams.projected)
-        return
     # maize blades closed to their midrib's base and tip (canopy.projected_area_outlines)
     ends = [(lt.midrib[0], lt.midrib[-1]) for lt in out.leaves] if params.species == "maize" else None
+    if params.canopy.projected == "grid":  # the points' grid, its sparse blades filled (CanopyParams.projected, outline_fill)
+        if params.canopy.outline_fill > 0:
+            filled = closed_outlines(outlines, ends) if ends is not None else outlines
+            r = attempt("projected_area_m2", lambda: projected_area(plant_pts, params.canopy, outlines=filled))
+            if r is not None:
+                out.projected_area_m2 = r[0]
+                prov["projected_area_m2"] = {**r[1], "alternatives": {"grid_occupancy_1mm": alt.get("projected_area_m2")}}
+        return
     r = attempt("projected_area_m2", lambda: projected_area_outlines(outlines, stem_pts, params.canopy, ends=ends))
     if r is not None:
         out.projected_area_m2 = r[0]

@@ -114,12 +114,14 @@ def test_row_plants_take_no_noise_off_their_widths():
 
 
 def test_row_plants_under_a_top_down_camera_take_the_grid_projected_area():
-    """``row_plant_params`` under nadir views picks seed 003's grid occupancy for the projected area;
-    measure_plant then reports that value and its provenance; an unknown choice is an error."""
+    """``row_plant_params`` under nadir views picks seed 003's grid occupancy for the projected area,
+    filled by the middle of the leaf outlines; measure_plant then reports that value and its
+    provenance; an unknown choice is an error."""
     from test_segment_organs import plant, sample
 
     from phenorig.analysis.traits.canopy import CanopyParams
     from phenorig.analysis.traits.plant import measure_plant
+    from phenorig.sim.truth import compute_truth
 
     track = [_looking_at(np.array([x, 0.0, 1.1]), np.array([x, 0.0, 0.0])) for x in np.arange(-0.85, 0.851, 0.05)]
     pts, _ = sample(plant("maize", 4, 3), 30_000, 0.001, 3)
@@ -129,7 +131,16 @@ def test_row_plants_under_a_top_down_camera_take_the_grid_projected_area():
     outl = measure_plant(pts, replace(params, canopy=replace(params.canopy, projected="outlines")))
     assert grid.provenance["projected_area_m2"]["method"] == "grid_occupancy_closed"
     assert outl.provenance["projected_area_m2"]["method"] == "leaf_outline_raster"
-    assert grid.projected_area_m2 == pytest.approx(outl.provenance["projected_area_m2"]["alternatives"]["grid_occupancy_1mm"]["value"])
+    # the points' grid plus what the middle of the outlines fills: the cells the grid's 2-point rule
+    # left empty on this 30k-point cloud (grid -10 % of the true 52.8 cm2, filled -2 %)
+    prov = grid.provenance["projected_area_m2"]
+    points_only = outl.provenance["projected_area_m2"]["alternatives"]["grid_occupancy_1mm"]["value"]
+    assert prov["alternatives"]["grid_occupancy_1mm"]["value"] == pytest.approx(points_only)
+    assert prov["outline_fill"] == 0.7 and grid.projected_area_m2 == pytest.approx(points_only + prov["outline_fill_m2"])
+    true = compute_truth(plant("maize", 4, 3))["projected_area_m2"]
+    assert abs(grid.projected_area_m2 / true - 1) < 0.04 < abs(points_only / true - 1)
+    off = measure_plant(pts, replace(params, canopy=replace(params.canopy, outline_fill=0.0)))
+    assert off.projected_area_m2 == pytest.approx(points_only) and "outline_fill" not in off.provenance["projected_area_m2"]
     with pytest.raises(ValueError, match="outlines, grid"):
         CanopyParams(projected="hull")
 

@@ -102,6 +102,32 @@ def test_lone_points_off_a_dense_surface_do_not_count_as_projected_area() -> Non
     assert prov_s["min_cell_points"] == 1 and pa_s == pytest.approx(projected_area(sparse, CanopyParams(min_cell_points=1))[0])
 
 
+def test_the_middle_of_a_sparse_blades_outline_fills_the_grid() -> None:
+    # a 10 x 2 cm blade seen from above; over its middle 4 cm the pass recorded a point every 4 mm
+    # only, which the closing (from the cloud's median spacing) does not join
+    dense = RNG.uniform([0.0, -0.01, 0.0], [0.1, 0.01, 0.0], (40_000, 3))
+    dense = dense[(dense[:, 0] < 0.03) | (dense[:, 0] > 0.07)]
+    gx, gy = np.meshgrid(np.arange(0.031, 0.07, 0.004), np.arange(-0.009, 0.0091, 0.004))
+    sparse = np.c_[gx.ravel(), gy.ravel(), np.zeros(gx.size)]
+    cloud = np.vstack([dense, sparse])
+    x = np.arange(0.0025, 0.1, 0.005)
+    outline = np.stack([np.c_[x, np.full_like(x, -0.01), np.zeros_like(x)], np.c_[x, np.full_like(x, 0.01), np.zeros_like(x)]], axis=1)
+    true = 0.1 * 0.02
+    points_only, _ = projected_area(cloud, CanopyParams(outline_fill=0.0))
+    filled, prov = projected_area(cloud, outlines=[outline])
+    assert points_only < 0.7 * true  # the sparse middle is mostly empty cells
+    assert prov["outline_fill"] == 0.7 and prov["outline_fill_m2"] == pytest.approx(filled - points_only)
+    # the middle 70 % of the chords fill; the sparse stretch's margins stay the points' (its outer
+    # 3 mm either side keeps only the cells its points hold)
+    gap = 0.04 * 0.02
+    assert true - 0.32 * gap < filled < true - 0.2 * gap
+    # a well-seen blade gains nothing from its outline
+    whole = RNG.uniform([0.0, -0.01, 0.0], [0.1, 0.01, 0.0], (40_000, 3))
+    assert projected_area(whole, outlines=[outline])[0] == pytest.approx(projected_area(whole)[0])
+    with pytest.raises(ValueError, match="outline_fill"):
+        CanopyParams(outline_fill=1.5)
+
+
 def test_outlines_closed_to_the_midrib_ends_cover_the_tapered_tip() -> None:
     # a flat maize-like blade 10 cm long tapering from 2 cm at the stem to a point, whose measured
     # chords run from 1 to 9 cm only (the slices at the ends held too few points)
