@@ -821,7 +821,7 @@ def _split_persistence(v: np.ndarray, idx: np.ndarray, stem: Stem, params: Organ
     lab = lab_q[coarse.inverse]
     ids = [k for k in np.unique(lab) if k >= 0]
     if len(ids) < 2:
-        return _two_bases(v, idx, stem, params)
+        return _two_bases(v, idx, stem, params, coarse, g)
     keep = lab.copy()
     for k in ids:
         m = lab == k
@@ -829,7 +829,7 @@ def _split_persistence(v: np.ndarray, idx: np.ndarray, stem: Stem, params: Organ
             keep[m] = -1
     big = [k for k in ids if (keep == k).any()]
     if len(big) < 2:
-        return _two_bases(v, idx, stem, params)
+        return _two_bases(v, idx, stem, params, coarse, g)
     keep = recover(p, keep, 1.5 * params.cluster_radius_m, max_rounds=500)
     parts = [idx[keep == k] for k in big]
     rest = idx[keep < 0]
@@ -838,7 +838,7 @@ def _split_persistence(v: np.ndarray, idx: np.ndarray, stem: Stem, params: Organ
     return parts
 
 
-def _two_bases(v: np.ndarray, idx: np.ndarray, stem: Stem, params: OrganParams) -> list[np.ndarray]:
+def _two_bases(v: np.ndarray, idx: np.ndarray, stem: Stem, params: OrganParams, coarse: Voxelised, g: coo_matrix) -> list[np.ndarray]:
     """A maize cluster with a single tip that still leaves the stem at two heights
     ``attachment_split_dz_m`` or more apart: two leaves on the same side, the upper one's tip
     resting on the lower one's blade, so that the geodesic distance from the stem runs up one and
@@ -848,7 +848,8 @@ def _two_bases(v: np.ndarray, idx: np.ndarray, stem: Stem, params: OrganParams) 
     each side seeded with what lies within ``base_reach_m`` of its attachment): the narrowest band
     between them is where the tip touches down. Each point going to its geodesically nearest
     attachment instead gave the upper leaf the lower one's whole outer part (M113: lengths 0.35 and
-    0.46 m for 0.49 and 0.32; the cut: 0.49 and 0.32). Otherwise the cluster stays whole."""
+    0.46 m for 0.49 and 0.32; the cut: 0.49 and 0.32). Otherwise the cluster stays whole.
+    ``coarse``, ``g``: the cluster's persistence grid and its radius graph (:func:`_zone_geodesic`)."""
     if params.species != "maize" or params.attachment_split_dz_m <= 0:
         return [idx]
     _, groups = _attachments(v, idx, stem, params)
@@ -858,8 +859,6 @@ def _two_bases(v: np.ndarray, idx: np.ndarray, stem: Stem, params: OrganParams) 
     lo, hi = int(np.argmin(z)), int(np.argmax(z))
     if z[hi] - z[lo] < params.attachment_split_dz_m:
         return [idx]
-    coarse = voxel_down(v[idx], params.persistence_voxel_m)
-    g = radius_graph(coarse.points, max(params.cluster_radius_m, 1.8 * params.persistence_voxel_m))
     da = geodesic_distance(g, np.unique(coarse.inverse[groups[lo]]))
     db = geodesic_distance(g, np.unique(coarse.inverse[groups[hi]]))
     near_a, near_b = (da <= params.base_reach_m) & (da < db), (db <= params.base_reach_m) & (db < da)
