@@ -155,17 +155,20 @@ def _feet(v: np.ndarray, params: RowParams, expected: int | None = None,
 
 def _nominal_spacing(feet_xy: list[np.ndarray], direction: np.ndarray | None, expected: int | None = None) -> float | None:
     """The row's spacing from the feet found: the median gap between consecutive feet along the
-    row, or, with ``expected`` plants, the span of the feet over ``expected - 1`` gaps when that is
-    smaller; None with fewer than 3 feet.
+    row, or, with ``expected`` plants and fewer feet, the spacing whose whole multiples the gaps fit
+    best (:func:`_slot_spacing`); None with fewer than 3 feet.
 
     When the ground slab shows the stems of every other plant only (under a top-down camera a tall
     plant's leaves hide its lowest centimetres), every gap is two spacings and so is the median: the
     held-out overlapping row R320 (seed offset 20) showed 5 of its 10 feet there, a median gap of
     0.197 m for a sowing of 0.13 m. The spacing rule then rejected the higher feet found 0.13 m from
     a kept one, and the one plant with no stem in view got no virtual foot: the row fell back to
-    the density clustering, which returned 2 plants. The span over the listed plants' gaps reads
-    the spacing whichever feet are seen. It reads it short when an end plant's foot is missing,
-    which only lowers the rule's threshold."""
+    the density clustering, which returned 2 plants. The span of the feet over the listed plants'
+    gaps (the rule before) reads the spacing short when an end plant's foot is missing: on the
+    held-out overlapping row R360 (seed offset 60) 8 ground-slab feet gave 0.114 m for 0.13 m, and a
+    leaf of R360_0 touching the ground 6 cm before its stem passed the spacing rule as a tenth
+    foot; the row's one plant with no stem in view then had none, a neighbour took it, and the
+    plants after it were named one place down the row (hull +141 to +199 %)."""
     if direction is None or len(feet_xy) < 3:
         return None
     a = np.sort(np.array([np.asarray(f) @ direction for f in feet_xy]))
@@ -174,10 +177,30 @@ def _nominal_spacing(feet_xy: list[np.ndarray], direction: np.ndarray | None, ex
         return None
     med = float(np.median(gaps))
     if expected is not None and expected > len(a):
-        span = float(a[-1] - a[0]) / (expected - 1)
-        if span > 0:
-            return min(med, span)
+        return _slot_spacing(gaps, expected - 1) or med
     return med
+
+
+def _slot_spacing(gaps: np.ndarray, max_slots: int, spread: float = 0.15, steps: int = 200) -> float | None:
+    """The spacing ``s`` that makes the ``gaps`` between consecutive feet whole multiples of it
+    (each at least one) with the smallest residual relative to it, their slots at most
+    ``max_slots`` in all (the listed plants' gaps: a spacing half the true one fits as well and
+    doubles them), the most slots among equal fits; refitted by least squares to its slots."""
+    g = np.asarray(gaps, dtype=np.float64)
+    g = g[g > 0]
+    if not len(g):
+        return None
+    best: tuple[int, float, float] | None = None
+    for sp in np.linspace((1 - spread) * float(g.min()) / max(1, max_slots), (1 + spread) * float(g.max()), steps * max(1, max_slots)):
+        slots = np.maximum(np.round(g / sp), 1)
+        n = int(slots.sum())
+        if n > max_slots:
+            continue
+        fit = float(np.sum(g * slots) / np.sum(slots**2))
+        r = float(np.sum(((g - slots * fit) / fit) ** 2))
+        if best is None or (round(r, 6), -n) < (round(best[1], 6), -best[0]):
+            best = (n, r, fit)
+    return None if best is None else best[2]
 
 
 def _gap_feet(feet_xy: list[np.ndarray], direction: np.ndarray, spacing: float, missing: int) -> list[np.ndarray]:

@@ -73,3 +73,31 @@ def test_a_missing_plant_goes_on_the_sowing_grid_not_halfway_between_mislocated_
     odd = [np.array([0.0, 0.0]), np.array([0.02, 0.0]), np.array([0.39, 0.0])]
     got = _gap_feet(odd, np.array([1.0, 0.0]), 0.13, 2)
     assert sorted(round(float(g[0]), 3) for g in got) == [0.143, 0.267]
+
+
+def test_the_spacing_holds_when_an_end_plant_shows_no_foot_in_the_ground_slab() -> None:
+    """The held-out overlapping row R360 (seed offset 60, docs/traits.md): the last plant's stem
+    shows only above the ground slab, so the slab's feet span 8 of the 9 gaps and their span over
+    9 gaps read the spacing 12 % short; a leaf touching the ground 6 cm before the first plant's
+    foot then passed the spacing rule as a foot, the plant with no stem in view got no virtual foot,
+    and every plant after it took the next one's id. The spacing whose whole multiples the gaps fit
+    (``_slot_spacing``) reads 0.13 m, and the row splits into its 10 plants under their own ids."""
+    from phenorig.analysis.segment.row import _nominal_spacing, _slot_spacing
+
+    pts, owner, xs = row(10)
+    rng = np.random.default_rng(3)
+    hidden = ((owner == 9) & (pts[:, 2] < 0.03)) | ((owner == 5) & (pts[:, 2] < 0.09))
+    tip = np.c_[xs[0] - 0.06 + rng.normal(0, 0.002, 60), 0.03 + rng.normal(0, 0.002, 60), rng.uniform(0.04, 0.055, 60)]
+    pts = np.vstack([pts[~hidden], tip])
+    owner = np.r_[owner[~hidden], np.full(60, 0)]
+    ids = [f"P{i}" for i in range(10)]
+    split = split_row(pts, ids)
+    assert split.method == "stem_geodesic" and not any("ids assigned in row order" in p for p in split.problems), split.problems
+    assert [p.plant_id for p in split.plants] == ids
+    for p, x in zip(split.plants, xs, strict=True):
+        assert abs(p.position_m - x) < 0.03, (p.plant_id, p.position_m, x)
+    # the slab's feet of plants 0-4 and 6-8: a gap of two spacings among ones of one
+    feet = [np.array([x, 0.0]) for i, x in enumerate(xs) if i not in (5, 9)]
+    assert abs(_nominal_spacing(feet, np.array([1.0, 0.0]), 10) - 0.13) < 0.005
+    # every other plant seen: the gaps are two spacings, the half spacing fits too but needs 16 slots
+    assert abs(_slot_spacing(np.array([0.26, 0.13, 0.26, 0.39]), 9) - 0.13) < 1e-6
