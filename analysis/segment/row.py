@@ -393,10 +393,17 @@ def split_row(points: np.ndarray, plant_ids: list[str] | None = None, params: Ro
     lab = None
     if method == "stem_geodesic":
         feet, virtual = _feet(v, params, expected, direction)
-        if len(feet) == 0 or (expected is not None and len(feet) < expected):
+        # fewer feet than plants on the row's sowing grid: the others are not in the cloud (a gap in
+        # the row), not hidden: a hidden stem's plant has points above its place (a virtual foot)
+        absent = (expected is not None and 0 < len(feet) < expected
+                  and _id_slots(sorted(float(np.median(v[f, :2], axis=0) @ direction) for f in feet), expected)[1] == GRID_IDS)
+        if not absent and (len(feet) == 0 or (expected is not None and len(feet) < expected)):
             problems.append(f"found {len(feet)} stem feet for {expected} plants; fell back to density_bbox (seed 003)")
             method = "density_bbox"
         else:
+            if absent:
+                problems.append(f"found {len(feet)} stem feet for {expected} plants, on the row's sowing grid: "
+                                f"{expected - len(feet)} listed plant(s) with no points at their place")
             foot_xy = np.array([np.median(v[f, :2], axis=0) for f in feet])
             if params.column_seeds:
                 sources = _column_seeds(v, feet, foot_xy, params)
@@ -428,13 +435,37 @@ def split_row(points: np.ndarray, plant_ids: list[str] | None = None, params: Ro
         groups.append((float(foot @ direction), foot, c))
     groups.sort(key=lambda g: g[0])
     groups = [g for g in groups if (full == g[2]).sum() >= params.min_plant_points] or groups
+    slots = list(range(len(groups)))
     if expected is not None and len(groups) != expected:
-        problems.append(f"found {len(groups)} plants, the session metadata lists {expected}; ids assigned in row order")
+        slots, how = _id_slots([g[0] for g in groups], expected)
+        problems.append(f"found {len(groups)} plants, the session metadata lists {expected}; ids assigned {how}")
     plants = []
-    for i, (pos, foot, c) in enumerate(groups):
-        pid = plant_ids[i] if plant_ids and i < len(plant_ids) else f"plant_{i + 1:02d}"
+    for i, ((pos, foot, c), k) in enumerate(zip(groups, slots, strict=True)):
+        pid = plant_ids[k] if plant_ids and k < len(plant_ids) else f"plant_{k + 1:02d}"
         plants.append(RowPlant(pid, i, pos, foot, full == c, stem_foot=method == "stem_geodesic"))
     return RowSplit(plants, direction, method, problems)
+
+
+GRID_IDS = "by the row's sowing grid"  # _id_slots: how the ids of a row short of plants were assigned
+
+
+def _id_slots(positions: list[float], expected: int) -> tuple[list[int], str]:
+    """Which of the ``expected`` listed plants each of the plants found (their sorted along-row
+    ``positions``) is, when fewer were found: the slot of the row's sowing grid each takes
+    (:func:`_sowing_grid`, counted from the first plant found), so that a plant missing in the
+    middle of the row (merged into a neighbour, or too small to keep) costs its own id only and not
+    those of every plant after it (the held-out row R360 named its last 4 plants one place down
+    the row: their hulls read +44 to +199 %); in row order when the plants found fit no grid, or
+    more were found than listed. Returns the slots and how they were assigned."""
+    order = list(range(len(positions)))
+    a = np.asarray(positions, dtype=np.float64)
+    if len(a) >= 3 and len(a) < expected:
+        spacing = _slot_spacing(np.diff(a), expected - 1)
+        grid = _sowing_grid(a, spacing, expected) if spacing else None
+        if grid is not None:
+            return [int(k) for k in grid[2]], GRID_IDS
+    return order, "in row order"
+
 
 
 @dataclass(frozen=True)

@@ -101,3 +101,27 @@ def test_the_spacing_holds_when_an_end_plant_shows_no_foot_in_the_ground_slab() 
     assert abs(_nominal_spacing(feet, np.array([1.0, 0.0]), 10) - 0.13) < 0.005
     # every other plant seen: the gaps are two spacings, the half spacing fits too but needs 16 slots
     assert abs(_slot_spacing(np.array([0.26, 0.13, 0.26, 0.39]), 9) - 0.13) < 1e-6
+
+
+def test_a_plant_missing_from_the_middle_of_the_row_costs_only_its_own_id() -> None:
+    """A listed plant that is not in the cloud (a gap in the row: no stem, no leaves at its place)
+    leaves its slot on the row's sowing grid empty: the split keeps the stem feet (it fell back to
+    seed 003's density clustering before) and the plants after the gap keep their ids (in row order
+    they took the next plant's id each, as the held-out row R360's last 4 plants did)."""
+    from phenorig.analysis.segment.row import _id_slots
+
+    pts, owner, xs = row(6, 0.25)  # neighbours' leaves do not reach over the gap
+    keep = owner != 3
+    pts, owner = pts[keep], owner[keep]
+    ids = [f"P{i}" for i in range(6)]
+    split = split_row(pts, ids)
+    assert split.method == "stem_geodesic", split.problems
+    assert any("1 listed plant(s) with no points at their place" in p for p in split.problems), split.problems
+    assert any("ids assigned by the row's sowing grid" in p for p in split.problems), split.problems
+    assert [p.plant_id for p in split.plants] == ["P0", "P1", "P2", "P4", "P5"]
+    for p in split.plants:
+        assert np.mean(owner[p.mask] == int(p.plant_id[1:])) > 0.7
+    # more plants than listed, or positions on no grid: row order, said so
+    assert _id_slots([0.0, 0.13, 0.26], 2) == ([0, 1, 2], "in row order")
+    assert _id_slots([0.0, 0.02, 0.26], 4)[1] == "in row order"
+    assert _id_slots([0.0, 0.13, 0.39, 0.52], 5) == ([0, 1, 3, 4], "by the row's sowing grid")
