@@ -67,7 +67,8 @@ class RowParams:
     min_foot_points: int = 5
     min_spacing_m: float = 0.05  # feet closer than this are one plant
     spacing_merge: float = 0.5  # ... and closer than this x the nominal spacing (regular sowing, seed 004)
-    virtual_feet: bool = True  # plants with no stem in view placed by the regular spacing (_feet)
+    virtual_feet: bool = True  # plants with no stem in view placed by the regular spacing (_feet) ...
+    virtual_min_span_m: float = 0.02  # ... when the points above their place span this much height (_stands_up)
     graph_radius_m: float = 0.0055
     dbscan_eps_m: float = 0.04  # seed 003
     dbscan_min_points: int = 40  # seed 003
@@ -147,10 +148,21 @@ def _feet(v: np.ndarray, params: RowParams, expected: int | None = None,
         for xy in _gap_feet([k[0] for k in kept], direction, spacing, expected - len(kept)):
             d = np.linalg.norm(v[:, :2] - xy[None], axis=1)
             col = np.flatnonzero(d < min(params.column_radius_m, 0.3 * spacing))
-            if len(col) >= params.min_foot_points:
+            if len(col) >= params.min_foot_points and _stands_up(v[col, 2], params.virtual_min_span_m):
                 feet.append(col)
                 virtual.append(True)
     return feet, virtual
+
+
+def _stands_up(z: np.ndarray, min_span_m: float) -> bool:
+    """Whether the points above an empty slot of the sowing grid (their heights ``z``) are a plant
+    whose stem is hidden, not a neighbour's blade reaching over a gap in the row: a plant's whorl and
+    leaf bases stand up over several cm (the 5-95 % height span of the virtual feet's columns: 68 mm
+    on a synthetic seedling hidden below 9 cm, 126 mm on the held-out row R340's), a blade across the
+    slot is one sheet (6 mm on a 0.13 m synthetic row with one plant taken out, which made a
+    2317-point phantom plant of its neighbours' blades)."""
+    lo, hi = np.percentile(z, [5, 95])
+    return bool(hi - lo >= min_span_m)
 
 
 def _nominal_spacing(feet_xy: list[np.ndarray], direction: np.ndarray | None, expected: int | None = None) -> float | None:

@@ -104,13 +104,14 @@ def test_the_spacing_holds_when_an_end_plant_shows_no_foot_in_the_ground_slab() 
 
 
 def test_a_plant_missing_from_the_middle_of_the_row_costs_only_its_own_id() -> None:
-    """A listed plant that is not in the cloud (a gap in the row: no stem, no leaves at its place)
-    leaves its slot on the row's sowing grid empty: the split keeps the stem feet (it fell back to
-    seed 003's density clustering before) and the plants after the gap keep their ids (in row order
-    they took the next plant's id each, as the held-out row R360's last 4 plants did)."""
-    from phenorig.analysis.segment.row import _id_slots
+    """A listed plant that is not in the cloud (a gap in the row) leaves its slot on the row's sowing
+    grid empty: the neighbours' blades that reach over it are one sheet, not a plant whose stem is
+    hidden (``_stands_up``: they made a 2317-point phantom plant), the split keeps the stem feet (it
+    fell back to seed 003's density clustering before) and the plants after the gap keep their ids
+    (in row order they took the next plant's id each, as the held-out row R360's last 4 plants did)."""
+    from phenorig.analysis.segment.row import _id_slots, _stands_up
 
-    pts, owner, xs = row(6, 0.25)  # neighbours' leaves do not reach over the gap
+    pts, owner, xs = row(6)
     keep = owner != 3
     pts, owner = pts[keep], owner[keep]
     ids = [f"P{i}" for i in range(6)]
@@ -121,6 +122,9 @@ def test_a_plant_missing_from_the_middle_of_the_row_costs_only_its_own_id() -> N
     assert [p.plant_id for p in split.plants] == ["P0", "P1", "P2", "P4", "P5"]
     for p in split.plants:
         assert np.mean(owner[p.mask] == int(p.plant_id[1:])) > 0.7
+    # a hidden stem's whorl stands up over several cm, a blade across a gap does not
+    assert not _stands_up(np.full(50, 0.108) + np.linspace(-0.003, 0.003, 50), RowParams().virtual_min_span_m)
+    assert _stands_up(np.linspace(0.09, 0.16, 50), RowParams().virtual_min_span_m)
     # more plants than listed, or positions on no grid: row order, said so
     assert _id_slots([0.0, 0.13, 0.26], 2) == ([0, 1, 2], "in row order")
     assert _id_slots([0.0, 0.02, 0.26], 4)[1] == "in row order"
