@@ -479,7 +479,6 @@ def _id_slots(positions: list[float], expected: int) -> tuple[list[int], str]:
     return order, "in row order"
 
 
-
 @dataclass(frozen=True)
 class ObservabilityParams:
     """When a top-down view shows a plant's stem. The stem traits are measured low on the stem
