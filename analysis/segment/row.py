@@ -448,12 +448,23 @@ def split_row(points: np.ndarray, plant_ids: list[str] | None = None, params: Ro
     groups.sort(key=lambda g: g[0])
     groups = [g for g in groups if (full == g[2]).sum() >= params.min_plant_points] or groups
     slots = list(range(len(groups)))
-    if expected is not None and len(groups) != expected:
+    extra: list[int] = []
+    if expected is not None and len(groups) < expected:
         slots, how = _id_slots([g[0] for g in groups], expected)
         problems.append(f"found {len(groups)} plants, the session metadata lists {expected}; ids assigned {how}")
+    elif expected is not None and len(groups) > expected:
+        extra = _extra_plants([g[0] for g in groups], [int((full == g[2]).sum()) for g in groups], expected) or []
+        if extra:
+            listed = [i for i in range(len(groups)) if i not in extra]
+            slots = [listed.index(i) if i in listed else expected + extra.index(i) for i in range(len(groups))]
+            named = ", ".join(f"plant_{slots[i] + 1:02d} at {groups[i][0]:.3f} m" for i in extra)
+            problems.append(f"found {len(groups)} plants, the session metadata lists {expected}; {len(extra)} off the row's "
+                            f"sowing grid not listed ({named} along the row), the others' ids by the grid")
+        else:
+            problems.append(f"found {len(groups)} plants, the session metadata lists {expected}; ids assigned in row order")
     plants = []
     for i, ((pos, foot, c), k) in enumerate(zip(groups, slots, strict=True)):
-        pid = plant_ids[k] if plant_ids and k < len(plant_ids) else f"plant_{k + 1:02d}"
+        pid = plant_ids[k] if plant_ids and k < len(plant_ids) and i not in extra else f"plant_{k + 1:02d}"
         plants.append(RowPlant(pid, i, pos, foot, full == c, stem_foot=method == "stem_geodesic"))
     return RowSplit(plants, direction, method, problems)
 
@@ -477,6 +488,39 @@ def _id_slots(positions: list[float], expected: int) -> tuple[list[int], str]:
         if grid is not None:
             return [int(k) for k in grid[2]], GRID_IDS
     return order, "in row order"
+
+
+def _extra_plants(positions: list[float], sizes: list[int], expected: int, max_rms: float = 0.2) -> list[int] | None:
+    """Which of the plants found (their sorted along-row ``positions`` and point counts ``sizes``)
+    are not listed, when more were found than the ``expected`` listed plants: a weed or a clod with
+    a foot of its own in the row. Named in row order, every listed plant after it took the next
+    one's id. The extra ones are those whose removal leaves the others on the best-fitting sowing
+    grid (:func:`_sowing_grid`, one removed at a time, the smaller plant between equal fits); None
+    when the others fit no grid within ``max_rms`` spacings (root mean square)."""
+    keep = list(range(len(positions)))
+    out: list[int] = []
+    a = np.asarray(positions, dtype=np.float64)
+    while len(keep) > expected:
+        best: tuple[float, int] | None = None
+        for j in keep:
+            rest = np.array([a[k] for k in keep if k != j])
+            if len(rest) < 3:
+                return None
+            spacing = _slot_spacing(np.diff(rest), expected - 1)
+            grid = _sowing_grid(rest, spacing, expected) if spacing else None
+            if grid is None:
+                continue
+            x0, sp, slot = grid
+            r = float(np.sqrt(np.mean((x0 + sp * slot - rest) ** 2)) / sp)
+            if r > max_rms:
+                continue
+            if best is None or (round(r, 3), sizes[j]) < (round(best[0], 3), sizes[best[1]]):
+                best = (r, j)
+        if best is None:
+            return None
+        keep.remove(best[1])
+        out.append(best[1])
+    return sorted(out)
 
 
 @dataclass(frozen=True)

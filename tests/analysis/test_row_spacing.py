@@ -129,3 +129,28 @@ def test_a_plant_missing_from_the_middle_of_the_row_costs_only_its_own_id() -> N
     assert _id_slots([0.0, 0.13, 0.26], 2) == ([0, 1, 2], "in row order")
     assert _id_slots([0.0, 0.02, 0.26], 4)[1] == "in row order"
     assert _id_slots([0.0, 0.13, 0.39, 0.52], 5) == ([0, 1, 3, 4], "by the row's sowing grid")
+
+
+def test_a_weed_in_the_row_is_not_listed_and_the_plants_keep_their_ids() -> None:
+    """One plant more than listed (a weed with a foot of its own between P2 and P3): the one off the
+    sowing grid is named plant_07, not P3, and P3-P5 keep their ids (in row order each took the
+    next plant's id)."""
+    from phenorig.analysis.segment.row import _extra_plants
+
+    pts, owner, xs = row(6)
+    rng = np.random.default_rng(5)
+    r, a = 0.03 * np.sqrt(rng.random(3000)), rng.uniform(0, 2 * np.pi, 3000)
+    weed = np.c_[0.5 * (xs[2] + xs[3]) + r * np.cos(a), 0.02 + r * np.sin(a), rng.uniform(0.004, 0.05, 3000)]
+    pts, owner = np.vstack([pts, weed]), np.r_[owner, np.full(3000, -1)]
+    split = split_row(pts, [f"P{i}" for i in range(6)])
+    assert [p.plant_id for p in split.plants] == ["P0", "P1", "P2", "plant_07", "P3", "P4", "P5"], split.problems
+    assert any("1 off the row's sowing grid not listed (plant_07 at" in p for p in split.problems), split.problems
+    for p in split.plants:
+        if p.plant_id != "plant_07":
+            assert np.mean(owner[p.mask] == int(p.plant_id[1:])) > 0.7
+    assert np.mean(split.plants[3].mask[owner == -1]) > 0.8  # the weed's points
+    # the one whose removal leaves a grid; between equal fits the smaller; positions on no grid: None
+    assert _extra_plants([0.0, 0.13, 0.15, 0.26], [900, 900, 100, 900], 3) == [2]
+    assert _extra_plants([0.0, 0.13, 0.13, 0.26], [900, 900, 100, 900], 3) == [2]
+    assert _extra_plants([0.0, 0.13, 0.13, 0.26], [900, 100, 900, 900], 3) == [1]
+    assert _extra_plants([0.0, 0.05, 0.07, 0.31], [900, 900, 900, 900], 3) is None
