@@ -493,8 +493,8 @@ def _id_slots(positions: list[float], expected: int) -> tuple[list[int], str]:
 def _extra_plants(positions: list[float], sizes: list[int], expected: int, max_rms: float = 0.2) -> list[int] | None:
     """Which of the plants found (their sorted along-row ``positions`` and point counts ``sizes``)
     are not listed, when more were found than the ``expected`` listed plants: a weed or a clod with
-    a foot of its own in the row. Named in row order, every listed plant after it took the next
-    one's id. The extra ones are those whose removal leaves the others on the best-fitting sowing
+    a foot of its own in the row. Named in row order, each listed plant after it was named with the
+    id of the plant after it. The extra ones are those whose removal leaves the others on the best-fitting sowing
     grid (:func:`_sowing_grid`, one removed at a time, the smaller plant between equal fits); None
     when the others fit no grid within ``max_rms`` spacings (root mean square)."""
     keep = list(range(len(positions)))

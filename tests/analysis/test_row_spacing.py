@@ -80,7 +80,7 @@ def test_the_spacing_holds_when_an_end_plant_shows_no_foot_in_the_ground_slab() 
     shows only above the ground slab, so the slab's feet span 8 of the 9 gaps and their span over
     9 gaps read the spacing 12 % short; a leaf touching the ground 6 cm before the first plant's
     foot then passed the spacing rule as a foot, the plant with no stem in view got no virtual foot,
-    and every plant after it took the next one's id. The spacing whose whole multiples the gaps fit
+    and every plant after it was named with the id of the plant before it. The spacing whose whole multiples the gaps fit
     (``_slot_spacing``) reads 0.13 m, and the row splits into its 10 plants under their own ids."""
     from phenorig.analysis.segment.row import _nominal_spacing, _slot_spacing
 
@@ -108,7 +108,7 @@ def test_a_plant_missing_from_the_middle_of_the_row_costs_only_its_own_id() -> N
     grid empty: the neighbours' blades that reach over it are one sheet, not a plant whose stem is
     hidden (``_stands_up``: they made a 2317-point phantom plant), the split keeps the stem feet (it
     fell back to seed 003's density clustering before) and the plants after the gap keep their ids
-    (in row order they took the next plant's id each, as the held-out row R360's last 4 plants did)."""
+    (in row order each was named with the id of the plant before it, as the held-out row R360's last 4 plants were)."""
     from phenorig.analysis.segment.row import _id_slots, _stands_up
 
     pts, owner, xs = row(6)
@@ -133,8 +133,8 @@ def test_a_plant_missing_from_the_middle_of_the_row_costs_only_its_own_id() -> N
 
 def test_a_weed_in_the_row_is_not_listed_and_the_plants_keep_their_ids() -> None:
     """One plant more than listed (a weed with a foot of its own between P2 and P3): the one off the
-    sowing grid is named plant_07, not P3, and P3-P5 keep their ids (in row order each took the
-    next plant's id)."""
+    sowing grid is named plant_07, not P3, and P3-P5 keep their ids (in row order each was named
+    with the id of the plant after it)."""
     from phenorig.analysis.segment.row import _extra_plants
 
     pts, owner, xs = row(6)
