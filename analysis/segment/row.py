@@ -405,10 +405,11 @@ def split_row(points: np.ndarray, plant_ids: list[str] | None = None, params: Ro
     lab = None
     if method == "stem_geodesic":
         feet, virtual = _feet(v, params, expected, direction)
+        foot_xy = np.array([np.median(v[f, :2], axis=0) for f in feet]).reshape(-1, 2)
         # fewer feet than plants on the row's sowing grid: the others are not in the cloud (a gap in
         # the row), not hidden: a hidden stem's plant has points above its place (a virtual foot)
         absent = (expected is not None and 0 < len(feet) < expected
-                  and _id_slots(sorted(float(np.median(v[f, :2], axis=0) @ direction) for f in feet), expected)[1] == GRID_IDS)
+                  and _id_slots(sorted(float(xy @ direction) for xy in foot_xy), expected)[1] == GRID_IDS)
         if not absent and (len(feet) == 0 or (expected is not None and len(feet) < expected)):
             problems.append(f"found {len(feet)} stem feet for {expected} plants; fell back to density_bbox (seed 003)")
             method = "density_bbox"
@@ -416,7 +417,6 @@ def split_row(points: np.ndarray, plant_ids: list[str] | None = None, params: Ro
             if absent:
                 problems.append(f"found {len(feet)} stem feet for {expected} plants, on the row's sowing grid: "
                                 f"{expected - len(feet)} listed plant(s) with no points at their place")
-            foot_xy = np.array([np.median(v[f, :2], axis=0) for f in feet])
             if params.column_seeds:
                 sources = _column_seeds(v, feet, foot_xy, params)
             else:  # virtual feet are columns already (_feet)
@@ -479,24 +479,31 @@ def _id_slots(positions: list[float], expected: int) -> tuple[list[int], str]:
     middle of the row (merged into a neighbour, or too small to keep) costs its own id only and not
     those of every plant after it (the held-out row R360 named its last 4 plants one place down
     the row: their hulls read +44 to +199 %); in row order when the plants found fit no grid, or
-    more were found than listed. Returns the slots and how they were assigned."""
+    more were found than listed (those: :func:`_extra_plants`). Returns the slots and how they
+    were assigned."""
     order = list(range(len(positions)))
     a = np.asarray(positions, dtype=np.float64)
     if len(a) >= 3 and len(a) < expected:
-        spacing = _slot_spacing(np.diff(a), expected - 1)
-        grid = _sowing_grid(a, spacing, expected) if spacing else None
+        grid = _fit_grid(a, expected)
         if grid is not None:
             return [int(k) for k in grid[2]], GRID_IDS
     return order, "in row order"
+
+
+def _fit_grid(a: np.ndarray, expected: int) -> tuple[float, float, np.ndarray] | None:
+    """:func:`_sowing_grid` of the sorted along-row positions ``a`` of some of ``expected`` plants,
+    from the spacing their gaps fit (:func:`_slot_spacing`); None when they fit none."""
+    spacing = _slot_spacing(np.diff(a), expected - 1)
+    return _sowing_grid(a, spacing, expected) if spacing else None
 
 
 def _extra_plants(positions: list[float], sizes: list[int], expected: int, max_rms: float = 0.2) -> list[int] | None:
     """Which of the plants found (their sorted along-row ``positions`` and point counts ``sizes``)
     are not listed, when more were found than the ``expected`` listed plants: a weed or a clod with
     a foot of its own in the row. Named in row order, each listed plant after it was named with the
-    id of the plant after it. The extra ones are those whose removal leaves the others on the best-fitting sowing
-    grid (:func:`_sowing_grid`, one removed at a time, the smaller plant between equal fits); None
-    when the others fit no grid within ``max_rms`` spacings (root mean square)."""
+    id of the plant after it. The extra ones are those whose removal leaves the others on the
+    best-fitting sowing grid (:func:`_fit_grid`, one removed at a time, the smaller plant between
+    equal fits); None when the others fit no grid within ``max_rms`` spacings (root mean square)."""
     keep = list(range(len(positions)))
     out: list[int] = []
     a = np.asarray(positions, dtype=np.float64)
@@ -506,8 +513,7 @@ def _extra_plants(positions: list[float], sizes: list[int], expected: int, max_r
             rest = np.array([a[k] for k in keep if k != j])
             if len(rest) < 3:
                 return None
-            spacing = _slot_spacing(np.diff(rest), expected - 1)
-            grid = _sowing_grid(rest, spacing, expected) if spacing else None
+            grid = _fit_grid(rest, expected)
             if grid is None:
                 continue
             x0, sp, slot = grid
