@@ -22,6 +22,7 @@ import numpy as np
 
 from phenorig.analysis.errors import AnalysisError
 from phenorig.analysis.segment.row import (
+    NADIR_LEAF_COUNT_WHY,
     LeafEnd,
     LeafEndParams,
     RowParams,
@@ -247,6 +248,8 @@ def measure_row(points: np.ndarray, split: RowSplit, view_poses: list[np.ndarray
             apply_unobservable(pt, nadir_unobservable(own, rp.foot_xy))
             if pp.species == "maize" and pt.labels is not None:
                 apply_partial_leaves(pt, hidden_base_leaves(own, pt.labels, rp.foot_xy))
+            if isinstance(pt.provenance.get("leaf_count"), dict):
+                pt.provenance["leaf_count"]["caveat"] = NADIR_LEAF_COUNT_WHY
         pt.position_m = rp.position_m
         pt.provenance["position_m"] = {"method": split.method, "source": "seed 003 §2.3 (density clustering + bbox merge)" if split.method == "density_bbox" else "stem feet + geodesic assignment"}
         return pp, pt

@@ -565,6 +565,15 @@ NADIR_DIAMETER_WHY = ("not observable from a top-down view: the stem's sides are
                       "within the camera's depth noise (ObservabilityParams.nadir_stem_diameter=True measures it anyway)")
 
 
+#: what a leaf count from a top-down view may miss. From above, the upper leaves hide the lower ones'
+#: blades, which show between them in a few oblique frames only (and partly outside the D435i's
+#: colour view). Over the benchmark's top-down rows of seed offsets 0 / 20 / 40 / 60 (80 maize, 3-8
+#: leaves; bench/accuracy.py --mode clouds) 37 counts were exact, 36 low (27 by one leaf) and 7 high
+#: (a leaf split in two); on the benchmark's seed the turntables and the two-sided row count all of theirs.
+NADIR_LEAF_COUNT_WHY = ("from a top-down view: leaves hidden under the upper ones may be missed and a leaf seen in two parts "
+                        "counted twice (simulated top-down rows: 37 of 80 exact, 36 low, 7 high; docs/traits.md)")
+
+
 def top_down_view(view_poses: list[np.ndarray] | np.ndarray, params: ObservabilityParams = ObservabilityParams()) -> bool:
     """True when the cameras (cam2row 4x4 poses, z forward) look straight down within
     ``max_tilt_deg``, the median view: seed 003's mount (camera z perpendicular to the ground). Per

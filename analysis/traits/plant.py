@@ -310,6 +310,7 @@ def measure_plant(cloud: Any, params: PlantParams = PlantParams(), plant_id: str
             if r is not None:
                 out.stem_height_m, prov["stem_height_m"] = r
         out.leaf_count = seg.leaf_count
+        prov["leaf_count"] = {"method": "organ_segmentation", "source": "the leaves the organ segmentation found (the segmentation entry)"}
         if out.leaves:
             out.total_leaf_area_m2 = float(sum(lt.area_m2 for lt in out.leaves))
             out.total_leaf_area_lxw_m2 = float(sum(lt.area_lxw_m2 for lt in out.leaves))

@@ -167,3 +167,24 @@ def test_the_stem_foot_stands_the_row_plants_hull_on_the_ground():
     without = measure_plant(seen, replace(params, foot_xy=None))
     assert abs(with_foot.convex_hull_volume_m3 - truth) < abs(without.convex_hull_volume_m3 - truth)
     assert with_foot.provenance["convex_hull_volume_m3"]["points"] == "leaf outlines + stem + stem foot"
+
+
+def test_a_top_down_leaf_count_says_what_it_may_miss():
+    """Every plant's leaf count names its method in the provenance; a row plant measured under
+    top-down cameras also carries the caveat of that view (NADIR_LEAF_COUNT_WHY: the benchmark's
+    top-down rows count 37 of 80 exact), one seen from the side does not."""
+    from test_segment_organs import plant, sample
+
+    from phenorig.analysis.segment.row import NADIR_LEAF_COUNT_WHY, RowPlant, RowSplit
+    from phenorig.analysis.session import AnalyzeParams, measure_row
+
+    pts, _ = sample(plant("maize", 4, 3), 30_000, 0.001, 3)
+    split = RowSplit([RowPlant("R1", 0, 0.0, np.zeros(2), np.ones(len(pts), dtype=bool))], np.array([1.0, 0.0]), "stem_geodesic", [])
+    track = [_looking_at(np.array([x, 0.0, 1.1]), np.array([x, 0.0, 0.0])) for x in np.arange(-0.85, 0.851, 0.05)]
+    sides = [_looking_at(np.array([x, y, 0.94]), np.array([x, 0.0, 0.0])) for x in np.arange(-0.85, 0.851, 0.05) for y in (0.94, -0.94)]
+    _, (down,) = measure_row(pts, split, track, AnalyzeParams())
+    _, (side,) = measure_row(pts, split, sides, AnalyzeParams())
+    assert down.leaf_count == side.leaf_count == 4
+    assert down.provenance["leaf_count"] == {"method": "organ_segmentation", "source": side.provenance["leaf_count"]["source"],
+                                             "caveat": NADIR_LEAF_COUNT_WHY}
+    assert side.provenance["leaf_count"]["method"] == "organ_segmentation" and "caveat" not in side.provenance["leaf_count"]
