@@ -408,8 +408,8 @@ def split_row(points: np.ndarray, plant_ids: list[str] | None = None, params: Ro
         foot_xy = np.array([np.median(v[f, :2], axis=0) for f in feet]).reshape(-1, 2)
         # fewer feet than plants on the row's sowing grid: the others are not in the cloud (a gap in
         # the row), not hidden: a hidden stem's plant has points above its place (a virtual foot)
-        absent = (expected is not None and 0 < len(feet) < expected
-                  and _id_slots(sorted(float(xy @ direction) for xy in foot_xy), expected)[1] == GRID_IDS)
+        absent = (expected is not None and 3 <= len(feet) < expected
+                  and _fit_grid(np.array(sorted(float(xy @ direction) for xy in foot_xy)), expected) is not None)
         if not absent and (len(feet) == 0 or (expected is not None and len(feet) < expected)):
             problems.append(f"found {len(feet)} stem feet for {expected} plants; fell back to density_bbox (seed 003)")
             method = "density_bbox"
@@ -469,9 +469,6 @@ def split_row(points: np.ndarray, plant_ids: list[str] | None = None, params: Ro
     return RowSplit(plants, direction, method, problems)
 
 
-GRID_IDS = "by the row's sowing grid"  # _id_slots: how the ids of a row short of plants were assigned
-
-
 def _id_slots(positions: list[float], expected: int) -> tuple[list[int], str]:
     """Which of the ``expected`` listed plants each of the plants found (their sorted along-row
     ``positions``) is, when fewer were found: the slot of the row's sowing grid each takes
@@ -486,7 +483,7 @@ def _id_slots(positions: list[float], expected: int) -> tuple[list[int], str]:
     if len(a) >= 3 and len(a) < expected:
         grid = _fit_grid(a, expected)
         if grid is not None:
-            return [int(k) for k in grid[2]], GRID_IDS
+            return [int(k) for k in grid[2]], "by the row's sowing grid"
     return order, "in row order"
 
 
