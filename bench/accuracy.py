@@ -42,7 +42,9 @@ Under each row group two ceilings from the simulator (``phenorig.sim.visibility`
 case's ``visibility.json``): the share of the true leaf area the pass could see at all (occlusion)
 and the share its depth frames recorded (the sensor's invalid pixels too), each with the total leaf
 area and area-per-leaf MAPE of an estimate that measured exactly that: the physical limit beside
-our figure.
+our figure. The leaf count there adds the plants with a leaf recorded under half, or in fewer than
+``FEW_PIXELS`` depth pixels, with the exact share on the others, and the true leaves matched per
+bin of the depth pixels their pass recorded (the analysis' detection floor).
 
     .venv/bin/python bench/accuracy.py --mode mesh
     .venv/bin/python bench/accuracy.py --mode stores --work /tmp/phenorig-acc --jobs 2 --plots /tmp/phenorig-acc/plots
@@ -209,7 +211,8 @@ def _row_visibility(sim_dir: Path) -> dict[str, dict[str, Any]]:
     cache = sim_dir / "visibility.json"
     if cache.exists():
         doc = json.loads(cache.read_text())
-        if doc.get("params") == asdict(params):  # else written with other settings: recompute
+        fresh = all("recorded_pixels" in lf for v in doc.get("plants", {}).values() for lf in v["leaves"])
+        if doc.get("params") == asdict(params) and fresh:  # else written with other settings, or before the pixel counts: recompute
             return {pid: {**v, "frame_step": params.frame_step} for pid, v in doc["plants"].items()}
     manifest = sim_dir / "manifest.json"
     if not manifest.exists():
@@ -421,6 +424,37 @@ def _leaf_under_half(vis: dict[str, Any] | None, what: str = "recorded") -> bool
     return any(lf.get(f"{what}_fraction") is not None and lf[f"{what}_fraction"] < 0.5 for lf in (vis or {}).get("leaves", []))
 
 
+#: fewer valid depth pixels than this carried a leaf's label over the frames ``sim/visibility.py``
+#: looks at (every 3rd): below it the analysis' leaves matched 3 of the 26 true leaves of the eight
+#: top-down rows of seed offsets 0 / 20 / 40 / 60 (clouds mode; those with 7, 16 and 30 pixels), and
+#: none of the 22 plants with such a leaf was counted right; 200-500 pixels: 10 of 19 (docs/traits.md)
+FEW_PIXELS = 200
+#: bins of the recorded pixels for the matched share of the true leaves (``leaves_by_pixels``)
+PIXEL_BINS = (0, 50, 200, 500, 1000, 2000)
+
+
+def _leaf_few_pixels(vis: dict[str, Any] | None) -> bool:
+    """The plant has a leaf its pass recorded in fewer than :data:`FEW_PIXELS` depth pixels."""
+    return any(lf.get("recorded_pixels") is not None and lf["recorded_pixels"] < FEW_PIXELS for lf in (vis or {}).get("leaves", []))
+
+
+def _leaves_by_pixels(rows: list[dict[str, Any]]) -> list[dict[str, int]]:
+    """Per :data:`PIXEL_BINS` bin of the depth pixels a pass recorded of a true leaf, how many true
+    leaves fall there and how many of them a found leaf matched: the analysis' detection floor."""
+    px, hit = [], []
+    for r in rows:
+        for lf in (r.get("visibility") or {}).get("leaves", []):
+            if lf.get("recorded_pixels") is not None:
+                px.append(lf["recorded_pixels"])
+                hit.append(lf["leaf_index"] not in r.get("leaves_missed", []))
+    if not px:
+        return []
+    a, h = np.asarray(px), np.asarray(hit)
+    edges = (*PIXEL_BINS, np.inf)
+    return [{"from": int(lo), "to": None if not np.isfinite(hi) else int(hi), "leaves": int(m.sum()), "matched": int(h[m].sum())}
+            for lo, hi in zip(edges[:-1], edges[1:], strict=True) if (m := (a >= lo) & (a < hi)).any()]
+
+
 def _angle_stats(pairs: list[tuple[float, float]]) -> dict[str, float]:
     arr = np.array([(a, b) for a, b in pairs if np.isfinite(a)], float)
     if len(arr) == 0:
@@ -448,11 +482,13 @@ def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
         lc = [r["leaf_count"] for r in rs]
         s["leaf_count"] = {"n": len(lc), "exact_pct": float(100 * np.mean([a == b for a, b in lc])) if lc else float("nan"),
                            "found": int(sum(a for a, _ in lc)), "true": int(sum(b for _, b in lc))}
-        short = [_leaf_under_half(r.get("visibility")) for r in rs]
-        if any(short):
-            rest = [r["leaf_count"] for r, u in zip(rs, short, strict=True) if not u]
-            s["leaf_count"]["recorded_under_half"] = {"plants": int(sum(short)), "exact_of_the_others": int(sum(a == b for a, b in rest)),
-                                                      "others": len(rest)}
+        for key, test in (("recorded_under_half", _leaf_under_half), ("recorded_few_pixels", _leaf_few_pixels)):
+            short = [test(r.get("visibility")) for r in rs]
+            if any(short):
+                rest = [r["leaf_count"] for r, u in zip(rs, short, strict=True) if not u]
+                s["leaf_count"][key] = {"plants": int(sum(short)), "exact_of_the_others": int(sum(a == b for a, b in rest)), "others": len(rest)}
+        if g != "all" and (by_px := _leaves_by_pixels(rs)):
+            s["leaf_count"]["leaves_by_pixels"] = by_px
         leaves = [lf for r in rs for lf in r["leaves"]]
         s["leaves_matched"] = len(leaves)
         for k in ("length_m", "max_width_m", "area_m2"):
@@ -601,10 +637,14 @@ def print_report(summary: dict[str, Any], meta: dict[str, Any]) -> None:
         lc = s["leaf_count"]
         print(f"  {'leaf_count exact %':<28}{lc['n']:>4}{'':>8}{'':>11} {_fmt(lc['exact_pct'], True):>7}{'':>8}  >= 95 %{' PASS' if lc['exact_pct'] >= 95 else ' MISS':<7}"
               f"{'':>20}  found {lc['found']} / true {lc['true']}; seed: {GOALS['leaf_count'][2]}")
-        if "recorded_under_half" in lc:
-            u = lc["recorded_under_half"]
-            print(f"  {'':<28}{'':>4}  {u['plants']} plants have a leaf their pass recorded under half of (sim/visibility.py); exact on"
-                  f" {u['exact_of_the_others']} of the other {u['others']} ({_fmt(100 * u['exact_of_the_others'] / u['others'] if u['others'] else None, True)} %)")
+        for key, what in (("recorded_under_half", "under half of"), ("recorded_few_pixels", f"in fewer than {FEW_PIXELS} depth pixels over every 3rd frame")):
+            if key in lc:
+                u = lc[key]
+                print(f"  {'':<28}{'':>4}  {u['plants']} plants have a leaf their pass recorded {what} (sim/visibility.py); exact on"
+                      f" {u['exact_of_the_others']} of the other {u['others']} ({_fmt(100 * u['exact_of_the_others'] / u['others'] if u['others'] else None, True)} %)")
+        if "leaves_by_pixels" in lc:
+            bins = ", ".join(f"{b['from']}{'-' + str(b['to']) if b['to'] is not None else '+'}: {b['matched']} of {b['leaves']}" for b in lc["leaves_by_pixels"])
+            print(f"  {'':<28}{'':>4}  true leaves matched, by the depth pixels their pass recorded over every 3rd frame: {bins}")
         if "partial_leaves" in s:
             pl = s["partial_leaves"]
             print(f"  {'partial leaves':<28}{pl['n']:>4}  matched leaves reported with their base hidden (segment.row.hidden_base_leaves), not in the"

@@ -49,6 +49,7 @@ class LeafVisibility:
     # of this leaf (:func:`recorded`); None without the session store
     recorded_fraction: float | None = None
     recorded_frames: float | None = None  # median number of frames (of those looked at) that recorded a sample
+    recorded_pixels: int | None = None  # valid depth pixels labelled this leaf, over the frames looked at (:func:`recorded`)
 
 
 @dataclass(frozen=True)
@@ -74,7 +75,8 @@ class PlantVisibility:
         return {"plant_id": self.plant_id, "total_leaf_area_m2": self.total_leaf_area_m2, "seen_leaf_area_m2": self.seen_leaf_area_m2,
                 "recorded_leaf_area_m2": self.recorded_leaf_area_m2,
                 "leaves": [{"leaf_index": lf.leaf_index, "area_m2": lf.area_m2, "seen_fraction": lf.seen_fraction,
-                            "recorded_fraction": lf.recorded_fraction, "recorded_frames": lf.recorded_frames} for lf in self.leaves]}
+                            "recorded_fraction": lf.recorded_fraction, "recorded_frames": lf.recorded_frames,
+                            "recorded_pixels": lf.recorded_pixels} for lf in self.leaves]}
 
 
 def blade_samples(model: PlantModel, samples_per_cm2: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -172,23 +174,31 @@ def seen_from(raycasting: Any, points: np.ndarray, depth2rig: np.ndarray, intr: 
 
 
 def recorded(frames: Any, models: list[PlantModel], plant2rig: list[np.ndarray], depth2rig: np.ndarray, intr: Any,
-             params: VisibilityParams = VisibilityParams(), samples: PlacedSamples | None = None) -> list[list[tuple[float, float]]]:
+             params: VisibilityParams = VisibilityParams(), samples: PlacedSamples | None = None) -> list[list[tuple[float, float, int]]]:
     """Per plant, per leaf: (the share of the blade the sensor *recorded*: in at least one frame the
     sample's depth pixel is valid and the simulator's label says this plant's leaf; the median
     number of frames that recorded a sample: a blade recorded once is a sparse, noisy sheet in the
-    fused cloud, one recorded in 20 frames a dense one). ``frames`` yields ``(frame index,
-    depth (H, W), label (H, W), plant (H, W))`` (a store's ``cameras/<name>`` depth and
-    ``sim/<name>_labels``); ``depth2rig`` holds every frame's pose; ``samples``: :func:`place_samples`'
-    (computed here when None)."""
+    fused cloud, one recorded in 20 frames a dense one; the valid depth pixels that carry the
+    leaf's label, summed over the frames: how many points the pass gave the analysis to find it
+    with, before any filter). ``frames`` yields ``(frame index, depth (H, W), label (H, W), plant
+    (H, W))`` (a store's ``cameras/<name>`` depth and ``sim/<name>_labels``); ``depth2rig`` holds
+    every frame's pose; ``samples``: :func:`place_samples`' (computed here when None)."""
     sm = samples if samples is not None else place_samples(models, plant2rig, params)
     label_of = sm.leaf + 1  # the sim's labels: leaf_index + 1
     got = np.zeros(len(sm.points), dtype=np.int64)
+    pixels: dict[tuple[int, int], int] = {}
     for i, depth, label, plant in frames:
         u, v, inside = _pixels(_in_camera(sm.points, depth2rig[i]), intr)
         t, u, v = np.flatnonzero(inside), u[inside], v[inside]
         ok = (depth[v, u] > 0) & (label[v, u] == label_of[t]) & (plant[v, u] == sm.plant[t])
         got[t[ok]] += 1
-    return sm.per_leaf(models, lambda m: (float((got[m] > 0).mean()), float(np.median(got[m]))))
+        px = (np.asarray(depth) > 0) & (np.asarray(label) >= 2)  # labels >= 2: the leaves (docs/sim.md)
+        keys, n = np.unique(np.asarray(plant)[px].astype(np.int64) * 1000 + np.asarray(label)[px], return_counts=True)
+        for key, c in zip(keys.tolist(), n.tolist(), strict=True):
+            pixels[(key // 1000, key % 1000 - 1)] = pixels.get((key // 1000, key % 1000 - 1), 0) + c
+    share = sm.per_leaf(models, lambda m: (float((got[m] > 0).mean()), float(np.median(got[m]))))
+    return [[(r, f, pixels.get((k, lf.leaf_index), 0)) for (r, f), lf in zip(rs, m.leaves, strict=True)]
+            for k, (m, rs) in enumerate(zip(models, share, strict=True))]
 
 
 def visibility(models: list[PlantModel], plant2rig: list[np.ndarray], raycasting: Any, depth2rig: np.ndarray,
@@ -234,7 +244,8 @@ def row_visibility(spec: Any, params: VisibilityParams = VisibilityParams(), sto
         return vis
     rec = recorded(_store_frames(store, sim.sensor.name, len(sim.plan.cam2row), params.frame_step), sim.models,
                    sim.plan.plant2row, sim.plan.cam2row, intr, params, samples=samples)
-    return [replace(pv, leaves=tuple(replace(lf, recorded_fraction=r, recorded_frames=n) for lf, (r, n) in zip(pv.leaves, rs, strict=True)))
+    return [replace(pv, leaves=tuple(replace(lf, recorded_fraction=r, recorded_frames=n, recorded_pixels=px)
+                                     for lf, (r, n, px) in zip(pv.leaves, rs, strict=True)))
             for pv, rs in zip(vis, rec, strict=True)]
 
 

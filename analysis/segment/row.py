@@ -451,7 +451,8 @@ def split_row(points: np.ndarray, plant_ids: list[str] | None = None, params: Ro
     extra: list[int] = []
     if expected is not None and len(groups) < expected:
         slots, how = _id_slots([g[0] for g in groups], expected)
-        problems.append(f"found {len(groups)} plants, the session metadata lists {expected}; ids assigned {how}")
+        problems.append(f"found {len(groups)} plants, the session metadata lists {expected}; ids assigned {how}"
+                        + _end_gap_note(slots, expected, plant_ids))
     elif expected is not None and len(groups) > expected:
         extra = _extra_plants([g[0] for g in groups], [int((full == g[2]).sum()) for g in groups], expected) or []
         if extra:
@@ -464,7 +465,7 @@ def split_row(points: np.ndarray, plant_ids: list[str] | None = None, params: Ro
             problems.append(f"found {len(groups)} plants, the session metadata lists {expected}; ids assigned in row order")
     plants = []
     for i, ((pos, foot, c), k) in enumerate(zip(groups, slots, strict=True)):
-        pid = plant_ids[k] if plant_ids and k < len(plant_ids) and i not in extra else f"plant_{k + 1:02d}"
+        pid = _listed_id(plant_ids, k) if i not in extra else f"plant_{k + 1:02d}"
         plants.append(RowPlant(pid, i, pos, foot, full == c, stem_foot=method == "stem_geodesic"))
     return RowSplit(plants, direction, method, problems)
 
@@ -485,6 +486,27 @@ def _id_slots(positions: list[float], expected: int) -> tuple[list[int], str]:
         if grid is not None:
             return [int(k) for k in grid[2]], "by the row's sowing grid"
     return order, "in row order"
+
+
+def _listed_id(plant_ids: list[str] | None, slot: int) -> str:
+    """The id the session metadata lists for ``slot`` (0-based along the row), or ``plant_NN``."""
+    return plant_ids[slot] if plant_ids and slot < len(plant_ids) else f"plant_{slot + 1:02d}"
+
+
+def _end_gap_note(slots: list[int], expected: int, plant_ids: list[str] | None) -> str:
+    """What the ids assume when the listed plants no plant was found for are the last ones: the
+    sowing grid is counted from the first plant found, and the metadata lists ids in row order
+    without positions, so a row whose first plant is missing reads the same as one whose last is,
+    and then every id is off by as many places as plants are missing. Empty when a missing slot
+    lies inside the row (the grid places it)."""
+    free = [k for k in range(expected) if k not in set(slots)]
+    if not free or free != list(range(expected - len(free), expected)):
+        return ""
+    names = ", ".join(_listed_id(plant_ids, k) for k in free)
+    first = ", ".join(_listed_id(plant_ids, k) for k in range(len(free)))
+    return (f"; the plant(s) not found are taken to be the last listed ({names}): the metadata order cannot tell the "
+            f"row's first plants from its last: if {first} {'is' if len(free) == 1 else 'are'} missing instead, each plant "
+            f"found is the one listed {len(free)} place(s) after the id it was given; check the preview against the row")
 
 
 def _fit_grid(a: np.ndarray, expected: int) -> tuple[float, float, np.ndarray] | None:

@@ -125,6 +125,15 @@ def test_a_plant_missing_from_the_middle_of_the_row_costs_only_its_own_id() -> N
     # a hidden stem's whorl stands up over several cm, a blade across a gap does not
     assert not _stands_up(np.full(50, 0.108) + np.linspace(-0.003, 0.003, 50), RowParams().virtual_min_span_m)
     assert _stands_up(np.linspace(0.09, 0.16, 50), RowParams().virtual_min_span_m)
+    # the first listed plant missing: the metadata order cannot place it, the ids shift and the
+    # problem says which plant they took as missing and what the other reading would be
+    pts, owner, _ = row(6)
+    split = split_row(pts[owner != 0], ids)
+    assert [p.plant_id for p in split.plants] == ["P0", "P1", "P2", "P3", "P4"]
+    note = next(p for p in split.problems if "ids assigned" in p)
+    assert "taken to be the last listed (P5)" in note and "if P0 is missing instead" in note, note
+    # a plant missing inside the row is placed by the grid: no such note
+    assert not any("taken to be the last listed" in p for p in split_row(pts[owner != 3], ids).problems)
     # more plants than listed, or positions on no grid: row order, said so
     assert _id_slots([0.0, 0.13, 0.26], 2) == ([0, 1, 2], "in row order")
     assert _id_slots([0.0, 0.02, 0.26], 4)[1] == "in row order"

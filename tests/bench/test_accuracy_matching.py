@@ -127,6 +127,28 @@ def test_row_groups_count_the_plants_with_a_leaf_under_half_recorded(capsys: pyt
     assert "1 plants have a leaf their pass recorded under half of (sim/visibility.py); exact on 1 of the other 1 (100.00 %)" in out
 
 
+def test_row_groups_count_the_leaves_matched_by_the_depth_pixels_recorded(capsys: pytest.CaptureFixture[str]) -> None:
+    """Per bin of the depth pixels a pass recorded of a true leaf, how many true leaves a found leaf
+    matched (the detection floor), and the plants with a leaf under ``FEW_PIXELS`` counted apart."""
+    def vl(px: int) -> list[dict]:
+        return [{"leaf_index": 1, "area_m2": 0.001, "seen_fraction": 1.0, "recorded_fraction": 0.9, "recorded_frames": 5.0, "recorded_pixels": px},
+                {"leaf_index": 2, "area_m2": 0.003, "seen_fraction": 1.0, "recorded_fraction": 1.0, "recorded_frames": 30.0, "recorded_pixels": 5000}]
+    rows = [_row_plant(0, [], vl(30)), _row_plant(1, [], vl(600)), _row_plant(2, [], vl(150))]
+    rows[0]["leaves_missed"], rows[0]["leaf_count"] = [1], (1, 2)  # its 30-pixel leaf 1 missed
+    rows[1]["leaves_missed"] = []
+    rows[2]["leaves_missed"] = []
+    summary = accuracy.summarise([{"case": {}, "rows": rows}])
+    lc = summary["row/d435i/maize"]["leaf_count"]
+    assert lc["recorded_few_pixels"] == {"plants": 2, "exact_of_the_others": 1, "others": 1}
+    assert lc["leaves_by_pixels"] == [{"from": 0, "to": 50, "leaves": 1, "matched": 0}, {"from": 50, "to": 200, "leaves": 1, "matched": 1},
+                                      {"from": 500, "to": 1000, "leaves": 1, "matched": 1}, {"from": 2000, "to": None, "leaves": 3, "matched": 3}]
+    assert "leaves_by_pixels" not in summary["all"]["leaf_count"]
+    accuracy.print_report(summary, {"mode": "clouds", "plants": 3, "elapsed_s": 1.0})
+    out = capsys.readouterr().out
+    assert "2 plants have a leaf their pass recorded in fewer than 200 depth pixels over every 3rd frame (sim/visibility.py)" in out
+    assert "over every 3rd frame: 0-50: 0 of 1, 50-200: 1 of 1, 500-1000: 1 of 1, 2000+: 3 of 3" in out
+
+
 def test_leaves_reported_partial_are_counted_apart_from_the_leaf_figures(capsys: pytest.CaptureFixture[str]) -> None:
     """A matched leaf the analysis reported partial (its base hidden: NaN length, width, area) is out
     of the leaf rows' n and MAPE; the summary counts it and gives its seen part against the truth."""

@@ -107,15 +107,21 @@ def test_recorded_follows_the_valid_labelled_pixels(plant):
     depth, label, plant_idx = _frame(plant, DOWN)
     full = recorded([(0, depth, label, plant_idx)], [plant], [np.eye(4)], DOWN[None], INTR)[0]
     seen = visibility([plant], [np.eye(4)], _raycasting((plant.vertices, plant.triangles)), DOWN[None], INTR, (0.1, 5.0))[0]
-    for (r, _), lf in zip(full, seen.leaves, strict=True):
+    for (r, _, _), lf in zip(full, seen.leaves, strict=True):
         assert r <= lf.seen_fraction + 0.05  # a pixel records what its centre ray hits, never more
         assert r > 0.5 * lf.seen_fraction
     blank = recorded([(0, np.zeros_like(depth), label, plant_idx)], [plant], [np.eye(4)], DOWN[None], INTR)[0]
-    assert [r for r, _ in blank] == [0.0] * len(full)
+    assert [r for r, _, _ in blank] == [0.0] * len(full)
+    assert [px for _, _, px in blank] == [0] * len(full)  # no valid depth: no pixel recorded it
     other = recorded([(0, depth, label, plant_idx + 1)], [plant], [np.eye(4)], DOWN[None], INTR)[0]
-    assert [r for r, _ in other] == [0.0] * len(full)  # the pixels are another plant's
+    assert [r for r, _, _ in other] == [0.0] * len(full)  # the pixels are another plant's
+    assert [px for _, _, px in other] == [0] * len(full)
     twice = recorded([(0, depth, label, plant_idx), (0, depth, label, plant_idx)], [plant], [np.eye(4)], DOWN[None], INTR)[0]
-    assert [n for _, n in twice] == [2.0 * n for _, n in full]  # each frame that records a sample counts
+    assert [n for _, n, _ in twice] == [2.0 * n for _, n, _ in full]  # each frame that records a sample counts
+    # the pixels: exactly the frame's valid ones labelled with each leaf, summed over the frames
+    for (_, _, px), (_, _, px2), lf in zip(full, twice, plant.leaves, strict=True):
+        assert px == int(((depth > 0) & (label == lf.leaf_index + 1) & (plant_idx == 0)).sum()) > 0
+        assert px2 == 2 * px
 
 
 def test_points_outside_the_field_of_view_do_not_fold_into_the_image():
