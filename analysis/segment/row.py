@@ -202,17 +202,17 @@ def _slot_spacing(gaps: np.ndarray, max_slots: int, spread: float = 0.15, steps:
     g = g[g > 0]
     if not len(g):
         return None
-    best: tuple[int, float, float] | None = None
-    for sp in np.linspace((1 - spread) * float(g.min()) / max(1, max_slots), (1 + spread) * float(g.max()), steps * max(1, max_slots)):
-        slots = np.maximum(np.round(g / sp), 1)
-        n = int(slots.sum())
-        if n > max_slots:
-            continue
-        fit = float(np.sum(g * slots) / np.sum(slots**2))
-        r = float(np.sum(((g - slots * fit) / fit) ** 2))
-        if best is None or (round(r, 6), -n) < (round(best[1], 6), -best[0]):
-            best = (n, r, fit)
-    return None if best is None else best[2]
+    sp = np.linspace((1 - spread) * float(g.min()) / max(1, max_slots), (1 + spread) * float(g.max()), steps * max(1, max_slots))
+    slots = np.maximum(np.round(g[None, :] / sp[:, None]), 1)  # (candidate spacing, gap)
+    n = slots.sum(axis=1).astype(np.int64)
+    ok = np.flatnonzero(n <= max_slots)
+    if not len(ok):
+        return None
+    fit = np.sum(g * slots[ok], axis=1) / np.sum(slots[ok] ** 2, axis=1)
+    r = np.sum(((g[None, :] - slots[ok] * fit[:, None]) / fit[:, None]) ** 2, axis=1)
+    # the smallest residual (to 6 decimals), then the most slots, then the first candidate
+    best = min(range(len(ok)), key=lambda i: (round(float(r[i]), 6), -int(n[ok[i]]), i))
+    return float(fit[best])
 
 
 def _gap_feet(feet_xy: list[np.ndarray], direction: np.ndarray, spacing: float, missing: int) -> list[np.ndarray]:
@@ -499,7 +499,8 @@ def _end_gap_note(slots: list[int], expected: int, plant_ids: list[str] | None) 
     without positions, so a row whose first plant is missing reads the same as one whose last is,
     and then every id is off by as many places as plants are missing. Empty when a missing slot
     lies inside the row (the grid places it)."""
-    free = [k for k in range(expected) if k not in set(slots)]
+    taken = set(slots)
+    free = [k for k in range(expected) if k not in taken]
     if not free or free != list(range(expected - len(free), expected)):
         return ""
     names = ", ".join(_listed_id(plant_ids, k) for k in free)
